@@ -1,0 +1,293 @@
+"""``ModelBuilder``: a small API to describe a robot body by body; loaders use it too.
+
+It validates every number (clear errors naming the body and joint), folds fixed joints into
+their parent body, and emits a ``Model`` whose bodies are in topological order.
+
+Example::
+
+    b = jaxdyn.ModelBuilder()
+    b.add_body("upper", joint="revolute", axis=(0, 1, 0), mass=1.0, com=(0, 0, -0.5))
+    b.add_body("lower", parent="upper", joint="revolute", axis=(0, 1, 0),
+               xyz=(0, 0, -1.0), mass=1.0, com=(0, 0, -0.5))
+    model = b.build()
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .model import FIXED, FREE, JOINT_DIMS, Model
+
+
+class ModelError(ValueError):
+    """A robot description that cannot become a valid Model (names the file/link/joint)."""
+
+
+def rpy_matrix(rpy) -> np.ndarray:
+    """URDF roll-pitch-yaw to a rotation matrix, ``Rz(y) Ry(p) Rx(r)`` (NumPy, float64)."""
+    r, p, y = (float(v) for v in rpy)
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+@dataclasses.dataclass
+class _Body:
+    name: str
+    parent: int  # index into builder bodies, -1 world
+    joint: str
+    joint_name: str
+    axis: np.ndarray
+    R: np.ndarray  # joint placement in parent
+    p: np.ndarray
+    mass: float
+    com: np.ndarray
+    inertia: np.ndarray
+    armature: float
+    damping: float
+    lower: float
+    upper: float
+
+
+class ModelBuilder:
+    """Collects bodies and frames, then ``build()`` makes a ``Model``.
+
+    Args:
+        gravity: (3,) gravitational acceleration in the world frame.
+        source: a name for error messages (e.g. the file a loader reads).
+    """
+
+    def __init__(self, gravity=(0.0, 0.0, -9.81), source: str | None = None):
+        self.gravity = np.asarray(gravity, dtype=float)
+        self.source = source
+        self._bodies: list[_Body] = []
+        self._index: dict[str, int] = {}
+        self._frames: list[tuple[str, int, np.ndarray, np.ndarray]] = []
+
+    def _where(self) -> str:
+        return f" in {self.source}" if self.source else ""
+
+    def _fail(self, msg: str):
+        raise ModelError(msg + self._where())
+
+    def add_body(
+        self,
+        name: str,
+        parent: str | None = None,
+        joint: str = "revolute",
+        joint_name: str | None = None,
+        axis=(0.0, 0.0, 1.0),
+        xyz=(0.0, 0.0, 0.0),
+        rpy=None,
+        rotation=None,
+        mass: float = 0.0,
+        com=(0.0, 0.0, 0.0),
+        inertia=None,
+        armature: float = 0.0,
+        damping: float = 0.0,
+        lower: float = -np.inf,
+        upper: float = np.inf,
+    ) -> ModelBuilder:
+        """Add a body hanging from ``parent`` (``None``: the world) through one joint.
+
+        Args:
+            name: unique body name.
+            parent: parent body name or ``None`` for the world.
+            joint: "revolute", "continuous", "prismatic", "ball", "free" or "fixed".
+            joint_name: defaults to ``name + "_joint"``.
+            axis: (3,) joint axis in the joint frame (normalised here).
+            xyz, rpy / rotation: joint placement in the parent frame (rpy as in URDF, or a
+                (3, 3) rotation matrix). A free joint's placement must be the identity.
+            mass, com (3,), inertia (3, 3) about the centre of mass, in the body frame.
+            armature, damping: per-dof rotor inertia and viscous damping.
+            lower, upper: position limits of a 1-dof joint.
+        """
+        joint_name = joint_name or f"{name}_joint"
+        who = f"body {name!r} (joint {joint_name!r})"
+        if name in self._index:
+            self._fail(f"duplicate body name {name!r}")
+        if joint not in JOINT_DIMS and joint != FIXED:
+            self._fail(
+                f"{who}: unsupported joint type {joint!r}; supported: "
+                f"{sorted(list(JOINT_DIMS) + [FIXED])}"
+            )
+        if parent is None:
+            parent_index = -1
+        elif parent in self._index:
+            parent_index = self._index[parent]
+        else:
+            self._fail(f"{who}: parent {parent!r} is not a body added before it")
+        if joint == FREE and parent_index != -1:
+            self._fail(f"{who}: a free joint must attach to the world, not to {parent!r}")
+
+        def vec(x, shape, what):
+            a = np.asarray(x, dtype=float)
+            if a.shape != shape:
+                self._fail(f"{who}: {what} must have shape {shape}, got {a.shape}")
+            if not np.all(np.isfinite(a)):
+                self._fail(f"{who}: {what} holds a non-finite value: {a.tolist()}")
+            return a
+
+        axis_a = vec(axis, (3,), "axis")
+        norm = np.linalg.norm(axis_a)
+        if joint in ("revolute", "continuous", "prismatic"):
+            if norm < 1e-9:
+                self._fail(f"{who}: joint axis is zero")
+            axis_a = axis_a / norm
+        p = vec(xyz, (3,), "xyz")
+        if rotation is not None:
+            R = vec(rotation, (3, 3), "rotation")
+            if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+                self._fail(f"{who}: rotation is not a proper rotation matrix")
+        else:
+            R = rpy_matrix(vec(rpy if rpy is not None else (0, 0, 0), (3,), "rpy"))
+        if joint == FREE and not (np.allclose(R, np.eye(3)) and np.allclose(p, 0)):
+            self._fail(f"{who}: a free joint's placement must be the identity "
+                       "(its q already is the body pose)")
+
+        mass = float(mass)
+        if not np.isfinite(mass):
+            self._fail(f"{who}: mass is not finite ({mass})")
+        if mass < 0:
+            self._fail(f"{who}: negative mass {mass}")
+        com_a = vec(com, (3,), "com")
+        I = np.zeros((3, 3)) if inertia is None else vec(inertia, (3, 3), "inertia")
+        if not np.allclose(I, I.T, atol=1e-9 * max(1.0, np.abs(I).max())):
+            self._fail(f"{who}: inertia is not symmetric: {I.tolist()}")
+        I = 0.5 * (I + I.T)
+        eig = np.linalg.eigvalsh(I)
+        if eig.min() < -1e-9 * max(1.0, eig.max()):
+            self._fail(f"{who}: inertia is not positive semi-definite "
+                       f"(eigenvalues {eig.tolist()})")
+        for what, val in (("armature", armature), ("damping", damping)):
+            if not np.isfinite(val) or val < 0:
+                self._fail(f"{who}: {what} must be finite and >= 0, got {val}")
+        if np.isnan(lower) or np.isnan(upper) or lower > upper:
+            self._fail(f"{who}: invalid limits [{lower}, {upper}]")
+        self._index[name] = len(self._bodies)
+        self._bodies.append(
+            _Body(name, parent_index, joint, joint_name, axis_a, R, p, mass, com_a, I,
+                  float(armature), float(damping), float(lower), float(upper))
+        )
+        return self
+
+    def add_frame(self, name: str, body: str | None, xyz=(0, 0, 0), rotation=None) -> ModelBuilder:
+        """Add a named frame rigidly attached to ``body`` (``None``: world)."""
+        b = -1 if body is None else self._index.get(body)
+        if b is None:
+            self._fail(f"frame {name!r}: unknown body {body!r}")
+        R = np.eye(3) if rotation is None else np.asarray(rotation, float)
+        self._frames.append((name, b, R, np.asarray(xyz, float)))
+        return self
+
+    # ------------------------------------------------------------------------------------
+
+    def build(self, dtype=None) -> Model:
+        """Fold fixed joints, check the tree and return the ``Model``.
+
+        Args:
+            dtype: float dtype of the model's arrays; default: float64 when
+                ``jax_enable_x64`` is on, else float32.
+        """
+        if dtype is None:
+            dtype = jax.dtypes.canonicalize_dtype(jnp.float64)
+        # Where each builder body ends up: (model body index or -1, X_target_body).
+        target: list[tuple[int, np.ndarray, np.ndarray]] = []
+        moving: list[_Body] = []
+        # Accumulated inertia per model body: list of (mass, com, inertia) in its frame.
+        pieces: list[list[tuple[float, np.ndarray, np.ndarray]]] = []
+        for b in self._bodies:
+            if b.parent == -1:
+                t, Rt, pt = -1, np.eye(3), np.zeros(3)
+            else:
+                t, Rt, pt = target[b.parent]
+            # X_target_joint = X_target_parent o X_parent_joint
+            R_tj, p_tj = Rt @ b.R, Rt @ b.p + pt
+            if b.joint == FIXED:
+                target.append((t, R_tj, p_tj))
+                if t >= 0:
+                    pieces[t].append((b.mass, R_tj @ b.com + p_tj, R_tj @ b.inertia @ R_tj.T))
+                continue
+            moving.append(dataclasses.replace(b, parent=t, R=R_tj, p=p_tj))
+            target.append((len(moving) - 1, np.eye(3), np.zeros(3)))
+            pieces.append([(b.mass, b.com, b.inertia)])
+
+        if not moving:
+            self._fail("the model has no moving joint")
+        masses, coms, inertias = zip(*(_merge(p) for p in pieces))
+        # Every moving joint must move something with inertia, or M is singular.
+        n = len(moving)
+        for i in range(n):
+            sub = [i] + [j for j in range(i + 1, n) if _is_descendant(moving, j, i)]
+            if all(masses[j] <= 0 and np.abs(inertias[j]).max() <= 0 for j in sub):
+                b = moving[i]
+                self._fail(
+                    f"joint {b.joint_name!r} moves only massless links (link {b.name!r} and "
+                    "its children have no mass or inertia): the mass matrix would be singular"
+                )
+
+        frames = [(bb.name, target[k][0], target[k][1], target[k][2])
+                  for k, bb in enumerate(self._bodies)]
+        for name, bi, R, p in self._frames:
+            t, Rt, pt = (-1, np.eye(3), np.zeros(3)) if bi == -1 else target[bi]
+            frames.append((name, t, Rt @ R, Rt @ p + pt))
+
+        nv_per = [JOINT_DIMS[b.joint][1] for b in moving]
+        armature = np.concatenate([np.full(k, b.armature) for k, b in zip(nv_per, moving)])
+        damping = np.concatenate([np.full(k, b.damping) for k, b in zip(nv_per, moving)])
+
+        def arr(x):
+            return jnp.asarray(np.asarray(x, dtype=float), dtype=dtype)
+
+        return Model(
+            parents=tuple(b.parent for b in moving),
+            joint_types=tuple(b.joint for b in moving),
+            body_names=tuple(b.name for b in moving),
+            joint_names_by_body=tuple(b.joint_name for b in moving),
+            frame_names=tuple(f[0] for f in frames),
+            frame_bodies=tuple(f[1] for f in frames),
+            joint_rotation=arr([b.R for b in moving]),
+            joint_translation=arr([b.p for b in moving]),
+            joint_axis=arr([b.axis for b in moving]),
+            mass=arr(masses),
+            com=arr(coms),
+            inertia=arr(inertias),
+            armature=arr(armature),
+            damping=arr(damping),
+            q_lower=arr([b.lower for b in moving]),
+            q_upper=arr([b.upper for b in moving]),
+            gravity=arr(self.gravity),
+            frame_rotation=arr([f[2] for f in frames]),
+            frame_translation=arr([f[3] for f in frames]),
+        )
+
+
+def _is_descendant(bodies: list[_Body], j: int, i: int) -> bool:
+    while j != -1:
+        if j == i:
+            return True
+        j = bodies[j].parent
+    return False
+
+
+def _merge(pieces):
+    """Mass, centre of mass and inertia about it of rigidly joined pieces (one frame)."""
+    m = sum(p[0] for p in pieces)
+    if m > 0:
+        c = sum(p[0] * p[1] for p in pieces) / m
+    else:
+        c = np.zeros(3)
+    I = np.zeros((3, 3))
+    for mk, ck, Ik in pieces:
+        d = ck - c
+        I += Ik + mk * (d @ d * np.eye(3) - np.outer(d, d))
+    return m, c, I

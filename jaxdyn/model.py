@@ -1,0 +1,212 @@
+"""The ``Model`` pytree: a kinematic tree of rigid bodies, one moving joint per body.
+
+Bodies are numbered ``0..nbodies-1`` in topological order (a parent comes before its
+children); ``parents[i] == -1`` means body ``i`` hangs from the world. Each body's frame is its
+joint's child frame, so the body's pose in its parent is
+
+    X_parent_body(q_i) = compose(X_parent_joint, joint_transform(type_i, axis_i, q_i))
+
+where ``X_parent_joint = (joint_rotation[i], joint_translation[i])`` is the joint's placement
+in the parent body's frame. Fixed joints never appear: loaders and the builder fold them into
+the parent body (inertia merged, child placements composed), so they cost nothing at run time.
+
+Static (meta) fields hold topology and names only, as hashable tuples; changing them means a
+new compile. Data fields hold every number as an array with a leading body (or dof, or frame)
+axis, so ``jax.grad`` with respect to masses and ``jax.vmap`` over perturbed models just work.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+REVOLUTE = "revolute"
+CONTINUOUS = "continuous"
+PRISMATIC = "prismatic"
+BALL = "ball"
+FREE = "free"
+FIXED = "fixed"
+
+#: Joint types a Model body may have, with (nq, nv) of each.
+JOINT_DIMS = {
+    REVOLUTE: (1, 1),
+    CONTINUOUS: (1, 1),
+    PRISMATIC: (1, 1),
+    BALL: (4, 3),
+    FREE: (7, 6),
+}
+
+
+def _static(**kw):
+    return field(metadata={"static": True}, **kw)
+
+
+@dataclass(frozen=True)
+class Model:
+    """A rigid-body tree. Build one with ``jaxdyn.ModelBuilder`` or a loader.
+
+    Static fields:
+        parents: (nbodies,) parent body index, -1 for the world.
+        joint_types: (nbodies,) one of ``JOINT_DIMS``.
+        body_names: (nbodies,) names of the bodies (URDF links / MuJoCo bodies).
+        joint_names_by_body: (nbodies,) name of the joint that moves each body.
+        frame_names: (nframes,) every named frame, including links folded by fixed joints.
+        frame_bodies: (nframes,) the body each frame is rigidly attached to (-1: world).
+
+    Data fields (float arrays; all frames are body frames unless stated):
+        joint_rotation: (nbodies, 3, 3) joint placement rotation in the parent frame.
+        joint_translation: (nbodies, 3) joint placement origin in the parent frame.
+        joint_axis: (nbodies, 3) unit axis of revolute/prismatic joints (unused otherwise).
+        mass: (nbodies,) body mass.
+        com: (nbodies, 3) centre of mass in the body frame.
+        inertia: (nbodies, 3, 3) rotational inertia about the centre of mass, body axes.
+        armature: (nv,) rotor inertia added to the mass matrix diagonal.
+        damping: (nv,) viscous joint damping (see ``jaxdyn.joint_damping_forces``).
+        q_lower, q_upper: (nbodies,) position limits of 1-dof joints (+-inf: none).
+        gravity: (3,) gravitational acceleration in the world frame.
+        frame_rotation: (nframes, 3, 3) frame orientation in its body's frame.
+        frame_translation: (nframes, 3) frame origin in its body's frame.
+    """
+
+    parents: tuple[int, ...] = _static()
+    joint_types: tuple[str, ...] = _static()
+    body_names: tuple[str, ...] = _static()
+    joint_names_by_body: tuple[str, ...] = _static()
+    frame_names: tuple[str, ...] = _static()
+    frame_bodies: tuple[int, ...] = _static()
+
+    joint_rotation: jax.Array
+    joint_translation: jax.Array
+    joint_axis: jax.Array
+    mass: jax.Array
+    com: jax.Array
+    inertia: jax.Array
+    armature: jax.Array
+    damping: jax.Array
+    q_lower: jax.Array
+    q_upper: jax.Array
+    gravity: jax.Array
+    frame_rotation: jax.Array
+    frame_translation: jax.Array
+
+    # ---- topology (derived from static fields; cheap, hashable) -----------------------------
+
+    @property
+    def nbodies(self) -> int:
+        return len(self.parents)
+
+    @property
+    def nq(self) -> int:
+        return sum(JOINT_DIMS[t][0] for t in self.joint_types)
+
+    @property
+    def nv(self) -> int:
+        return sum(JOINT_DIMS[t][1] for t in self.joint_types)
+
+    @property
+    def q_offsets(self) -> tuple[int, ...]:
+        """Start index of each body's joint in ``q``."""
+        return tuple(np.cumsum([0] + [JOINT_DIMS[t][0] for t in self.joint_types])[:-1].tolist())
+
+    @property
+    def v_offsets(self) -> tuple[int, ...]:
+        """Start index of each body's joint in ``qd``, ``qdd`` and ``tau``."""
+        return tuple(np.cumsum([0] + [JOINT_DIMS[t][1] for t in self.joint_types])[:-1].tolist())
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        """Names of the moving joints, in ``q`` order."""
+        return self.joint_names_by_body
+
+    @property
+    def has_floating_base(self) -> bool:
+        return FREE in self.joint_types
+
+    def q_slice(self, i: int) -> slice:
+        """Slice of body ``i``'s joint coordinates in ``q``."""
+        o = self.q_offsets[i]
+        return slice(o, o + JOINT_DIMS[self.joint_types[i]][0])
+
+    def v_slice(self, i: int) -> slice:
+        """Slice of body ``i``'s joint velocities in ``qd`` (and ``qdd``, ``tau``)."""
+        o = self.v_offsets[i]
+        return slice(o, o + JOINT_DIMS[self.joint_types[i]][1])
+
+    def body_index(self, name: str) -> int:
+        try:
+            return self.body_names.index(name)
+        except ValueError:
+            raise KeyError(f"no body named {name!r}; bodies are {list(self.body_names)}") from None
+
+    def frame_index(self, name: str) -> int:
+        try:
+            return self.frame_names.index(name)
+        except ValueError:
+            raise KeyError(f"no frame named {name!r}; frames are {list(self.frame_names)}") from None
+
+    def subtree(self, i: int) -> tuple[int, ...]:
+        """Body ``i`` and all its descendants, in topological order."""
+        inside = {i}
+        for j in range(i + 1, self.nbodies):
+            if self.parents[j] in inside:
+                inside.add(j)
+        return tuple(sorted(inside))
+
+    @property
+    def dtype(self):
+        return self.mass.dtype
+
+    # ---- numbers --------------------------------------------------------------------------
+
+    def replace(self, **changes) -> Model:
+        """A copy with some fields replaced (``dataclasses.replace``)."""
+        return dataclasses.replace(self, **changes)
+
+    def astype(self, dtype) -> Model:
+        """A copy with every floating-point data field cast to ``dtype``.
+
+        float64 needs ``jax.config.update("jax_enable_x64", True)`` (jaxdyn never sets it).
+        """
+        leaves, treedef = jax.tree_util.tree_flatten(self)
+        return jax.tree_util.tree_unflatten(treedef, [jnp.asarray(x, dtype=dtype) for x in leaves])
+
+    def total_mass(self):
+        return jnp.sum(self.mass)
+
+    def __repr__(self) -> str:
+        return (
+            f"Model(nbodies={self.nbodies}, nq={self.nq}, nv={self.nv}, "
+            f"joints={dict(zip(self.joint_names, self.joint_types))})"
+        )
+
+
+jax.tree_util.register_dataclass(
+    Model,
+    data_fields=[
+        "joint_rotation",
+        "joint_translation",
+        "joint_axis",
+        "mass",
+        "com",
+        "inertia",
+        "armature",
+        "damping",
+        "q_lower",
+        "q_upper",
+        "gravity",
+        "frame_rotation",
+        "frame_translation",
+    ],
+    meta_fields=[
+        "parents",
+        "joint_types",
+        "body_names",
+        "joint_names_by_body",
+        "frame_names",
+        "frame_bodies",
+    ],
+)

@@ -1,0 +1,10 @@
+"""Embedded robot models: no files, no downloads.
+
+* ``planar_2r(m1, m2, L1, L2)``: the seed's planar 2R arm with point masses (section 1.1).
+* ``double_pendulum()``: two uniform rods swinging in the x-z plane.
+* ``panda()``: a mesh-free Franka Emika Panda from its published parameters.
+"""
+
+from .simple import double_pendulum, planar_2r
+
+__all__ = ["planar_2r", "double_pendulum"]

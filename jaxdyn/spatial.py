@@ -1,0 +1,240 @@
+"""SO(3), SE(3) and 6D spatial algebra: the conventions every jaxdyn kernel uses.
+
+Conventions (decided once, here):
+
+* Spatial vectors are ordered ``[angular; linear]``: a twist is ``V = (w, v)``, a wrench is
+  ``F = (m, f)``, as in Modern Robotics, Featherstone and MuJoCo. (Pinocchio orders
+  ``[linear; angular]``; tests convert.)
+* A rigid transform is a pair ``(R, p)`` named ``X_a_b``: the pose of frame ``b`` in frame
+  ``a``. ``R`` (3, 3) maps ``b``-coordinates of a free vector to ``a``-coordinates and ``p``
+  (3,) is ``b``'s origin in ``a``-coordinates, so a point maps as ``x_a = R @ x_b + p``.
+  Composition: ``X_a_c = compose(X_a_b, X_b_c)``.
+* A twist or wrench "in frame b" is expressed in ``b``'s coordinates and taken about ``b``'s
+  origin (Featherstone's body coordinates).
+* Quaternions are ``(w, x, y, z)``, unit norm, active rotation (MuJoCo's order).
+* Spatial inertia of a body about a frame's origin, in that frame, is the 6x6 matrix
+  ``[[I_c + m [c]x [c]x^T, m [c]x], [m [c]x^T, m 1]]`` with ``c`` the centre of mass.
+
+Every function works on one item; ``jax.vmap`` adds batch axes. Functions that divide by an
+angle stay finite, with finite derivatives, at zero angle.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+# --------------------------------------------------------------------------------------------
+# SO(3)
+
+
+def skew(w):
+    """The matrix ``[w]x`` (3, 3) with ``[w]x @ u == cross(w, u)``."""
+    wx, wy, wz = w[0], w[1], w[2]
+    zero = jnp.zeros_like(wx)
+    return jnp.stack(
+        [
+            jnp.stack([zero, -wz, wy]),
+            jnp.stack([wz, zero, -wx]),
+            jnp.stack([-wy, wx, zero]),
+        ]
+    )
+
+
+def rotation_about_axis(axis, angle):
+    """Rotation matrix (3, 3) of ``angle`` about the unit ``axis`` (3,) (Rodrigues)."""
+    c, s = jnp.cos(angle), jnp.sin(angle)
+    K = skew(axis)
+    return jnp.eye(3, dtype=K.dtype) + s * K + (1.0 - c) * (K @ K)
+
+
+def rpy_to_matrix(rpy):
+    """URDF roll-pitch-yaw (3,) to a rotation matrix: ``Rz(yaw) @ Ry(pitch) @ Rx(roll)``."""
+    r, p, y = rpy[0], rpy[1], rpy[2]
+    ex = jnp.array([1.0, 0.0, 0.0], dtype=jnp.result_type(rpy))
+    ey = jnp.array([0.0, 1.0, 0.0], dtype=ex.dtype)
+    ez = jnp.array([0.0, 0.0, 1.0], dtype=ex.dtype)
+    return rotation_about_axis(ez, y) @ rotation_about_axis(ey, p) @ rotation_about_axis(ex, r)
+
+
+# --------------------------------------------------------------------------------------------
+# Quaternions (w, x, y, z)
+
+
+def quat_multiply(a, b):
+    """Hamilton product ``a * b`` of two quaternions (4,)."""
+    aw, av = a[0], a[1:]
+    bw, bv = b[0], b[1:]
+    w = aw * bw - jnp.dot(av, bv)
+    v = aw * bv + bw * av + jnp.cross(av, bv)
+    return jnp.concatenate([w[None], v])
+
+
+def quat_to_matrix(quat):
+    """Rotation matrix (3, 3) of a quaternion (4,); the quaternion is normalised first."""
+    quat = quat / jnp.linalg.norm(quat)
+    w, x, y, z = quat[0], quat[1], quat[2], quat[3]
+    return jnp.stack(
+        [
+            jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)]),
+            jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]),
+            jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]),
+        ]
+    )
+
+
+def matrix_to_quat(R):
+    """Quaternion (4,) (w >= 0) of a rotation matrix (3, 3). NumPy-friendly, for loaders."""
+    import numpy as np
+
+    R = np.asarray(R, dtype=float)
+    tr = np.trace(R)
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
+    else:
+        i = int(np.argmax(np.diag(R)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(1.0 + R[i, i] - R[j, j] - R[k, k])
+        q = [0.0] * 4
+        q[0] = (R[k, j] - R[j, k]) / s
+        q[1 + i] = 0.25 * s
+        q[1 + j] = (R[j, i] + R[i, j]) / s
+        q[1 + k] = (R[k, i] + R[i, k]) / s
+    q = np.asarray(q)
+    q = q / np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
+def _sinc_half(theta_sq):
+    """``sin(t/2)/t`` as a function of ``t**2``, finite with finite derivatives at ``t = 0``."""
+    small = theta_sq < 1e-8
+    safe = jnp.where(small, 1.0, theta_sq)
+    t = jnp.sqrt(safe)
+    exact = jnp.sin(0.5 * t) / t
+    taylor = 0.5 - theta_sq / 48.0
+    return jnp.where(small, taylor, exact)
+
+
+def quat_exp(rotvec):
+    """Unit quaternion (4,) of the rotation vector ``rotvec`` (3,) (angle * axis)."""
+    theta_sq = jnp.dot(rotvec, rotvec)
+    small = theta_sq < 1e-8
+    t = jnp.sqrt(jnp.where(small, 1.0, theta_sq))
+    w = jnp.where(small, 1.0 - theta_sq / 8.0, jnp.cos(0.5 * t))
+    return jnp.concatenate([w[None], _sinc_half(theta_sq) * rotvec])
+
+
+def quat_integrate(quat, omega_local, dt):
+    """Rotate ``quat`` by the body-frame angular velocity ``omega_local`` (3,) over ``dt``.
+
+    Exact for constant ``omega_local``: ``quat * exp(omega_local * dt)``, renormalised.
+    """
+    out = quat_multiply(quat, quat_exp(omega_local * dt))
+    return out / jnp.linalg.norm(out)
+
+
+# --------------------------------------------------------------------------------------------
+# SE(3) as (R, p)
+
+
+def compose(X_a_b, X_b_c):
+    """``X_a_c`` from ``X_a_b`` and ``X_b_c`` (each a pair (R (3, 3), p (3,)))."""
+    R_ab, p_ab = X_a_b
+    R_bc, p_bc = X_b_c
+    return R_ab @ R_bc, R_ab @ p_bc + p_ab
+
+
+def inverse(X_a_b):
+    """``X_b_a`` from ``X_a_b``."""
+    R, p = X_a_b
+    return R.T, -(R.T @ p)
+
+
+def transform_point(X_a_b, x_b):
+    """A point (3,) in ``b``-coordinates to ``a``-coordinates."""
+    R, p = X_a_b
+    return R @ x_b + p
+
+
+# --------------------------------------------------------------------------------------------
+# Spatial (6D) vectors, [angular; linear]
+
+
+def motion_to_child(X_parent_child, m_parent):
+    """A twist/motion (6,) in the parent frame re-expressed in the child frame."""
+    R, p = X_parent_child
+    w, v = m_parent[:3], m_parent[3:]
+    return jnp.concatenate([R.T @ w, R.T @ (v + jnp.cross(w, p))])
+
+
+def motion_to_parent(X_parent_child, m_child):
+    """A twist/motion (6,) in the child frame re-expressed in the parent frame."""
+    R, p = X_parent_child
+    w = R @ m_child[:3]
+    v = R @ m_child[3:]
+    return jnp.concatenate([w, v + jnp.cross(p, w)])
+
+
+def force_to_parent(X_parent_child, f_child):
+    """A wrench (6,) in the child frame re-expressed in the parent frame."""
+    R, p = X_parent_child
+    f = R @ f_child[3:]
+    n = R @ f_child[:3] + jnp.cross(p, f)
+    return jnp.concatenate([n, f])
+
+
+def force_to_child(X_parent_child, f_parent):
+    """A wrench (6,) in the parent frame re-expressed in the child frame."""
+    R, p = X_parent_child
+    n, f = f_parent[:3], f_parent[3:]
+    return jnp.concatenate([R.T @ (n - jnp.cross(p, f)), R.T @ f])
+
+
+def motion_transform_matrix(X_parent_child):
+    """The 6x6 matrix of ``motion_to_child``: parent coordinates to child coordinates."""
+    R, p = X_parent_child
+    Rt = R.T
+    zero = jnp.zeros_like(R)
+    return jnp.block([[Rt, zero], [-Rt @ skew(p), Rt]])
+
+
+def cross_motion(v, m):
+    """``v x m`` (6,) of two motion vectors: the derivative of ``m`` moving with twist ``v``."""
+    w, vl = v[:3], v[3:]
+    mw, mv = m[:3], m[3:]
+    return jnp.concatenate([jnp.cross(w, mw), jnp.cross(w, mv) + jnp.cross(vl, mw)])
+
+
+def cross_force(v, f):
+    """``v x* f`` (6,) of a motion vector ``v`` and a wrench ``f``."""
+    w, vl = v[:3], v[3:]
+    n, fl = f[:3], f[3:]
+    return jnp.concatenate([jnp.cross(w, n) + jnp.cross(vl, fl), jnp.cross(w, fl)])
+
+
+def cross_motion_matrix(v):
+    """The 6x6 matrix ``[v x]`` with ``[v x] @ m == cross_motion(v, m)``."""
+    W, Vl = skew(v[:3]), skew(v[3:])
+    zero = jnp.zeros_like(W)
+    return jnp.block([[W, zero], [Vl, W]])
+
+
+def cross_force_matrix(v):
+    """The 6x6 matrix ``[v x*] = -[v x]^T``."""
+    return -cross_motion_matrix(v).T
+
+
+def spatial_inertia(mass, com, inertia_com):
+    """Spatial inertia (6, 6) about the frame origin from mass (), centre of mass (3,) and
+    rotational inertia about the centre of mass (3, 3), all in the same frame."""
+    C = skew(com)
+    top_left = inertia_com + mass * (C @ C.T)
+    eye = jnp.eye(3, dtype=C.dtype)
+    return jnp.block([[top_left, mass * C], [mass * C.T, mass * eye]])
+
+
+def inertia_to_parent(X_parent_child, I_child):
+    """Spatial inertia (6, 6) in the child frame re-expressed in the parent frame:
+    ``X^T I X`` with ``X = motion_transform_matrix(X_parent_child)``."""
+    X = motion_transform_matrix(X_parent_child)
+    return X.T @ I_child @ X
