@@ -19,49 +19,61 @@ joint_damping_forces(model, qd))``.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 
 from . import spatial, tree
 from .checks import check_external_forces, check_state
-from .kinematics import motion_subspaces, parent_transforms
+from .joints import motion_subspaces
+from .kinematics import (
+    _propagate_velocities,
+    joint_layout,
+    joint_twists,
+    parent_transforms,
+    world_transforms,
+)
 from .model import Model
 
-
-def _body_inertias(model: Model):
-    return [spatial.spatial_inertia(model.mass[i], model.com[i], model.inertia[i])
-            for i in range(model.nbodies)]
+_bmv = lambda A, x: jnp.einsum("bij,bj->bi", A, x)  # per-body matrix @ vector
+_bmtv = lambda A, x: jnp.einsum("bji,bj->bi", A, x)  # per-body matrix^T @ vector
 
 
-def _gravity_acceleration(model: Model, gravity):
+def body_inertias(model: Model):
+    """Spatial inertia of every body about its frame origin, body frame: (nbodies, 6, 6)."""
+    return jax.vmap(spatial.spatial_inertia)(model.mass, model.com, model.inertia)
+
+
+def _gravity_acceleration(model: Model, gravity, dtype):
     """The world's spatial acceleration that stands in for gravity: ``(0, -g)``."""
-    g = model.gravity if gravity is None else gravity
-    return jnp.concatenate([jnp.zeros(3, g.dtype), -g])
+    g = (model.gravity if gravity is None else gravity).astype(dtype)
+    return jnp.concatenate([jnp.zeros(3, dtype), -g])
 
 
 def _rnea(model: Model, q, qd, qdd, f_ext=None, gravity=None):
-    Xup = parent_transforms(model, q)
-    S = motion_subspaces(model)
-    I = _body_inertias(model)
+    layout = joint_layout(model)
+    R, p = parent_transforms(model, q)
+    S = motion_subspaces(model, layout).astype(R.dtype)
+    vJ, aJ = joint_twists(model, S, qd), joint_twists(model, S, qdd)
 
-    # Pass 1 (root to leaves): body twists and accelerations, then the net wrench per body.
-    def forward(i, parent_state):
-        v_parent, a_parent = parent_state
-        vJ = S[i] @ qd[model.v_slice(i)]
-        v = spatial.motion_to_child(Xup[i], v_parent) + vJ
-        a = (spatial.motion_to_child(Xup[i], a_parent) + S[i] @ qdd[model.v_slice(i)]
-             + spatial.cross_motion(v, vJ))
+    # Pass 1 (root to leaves): body twists v and accelerations a.
+    def forward(x, parent):
+        X, vJ_i, aJ_i = x[:2], x[2], x[3]
+        v_parent, a_parent = parent
+        v = spatial.motion_to_child(X, v_parent) + vJ_i
+        a = spatial.motion_to_child(X, a_parent) + aJ_i + spatial.cross_motion(v, vJ_i)
         return v, a
 
-    a0 = _gravity_acceleration(model, gravity).astype(jnp.result_type(q, qd, model.dtype))
-    va = tree.forward_pass(model, forward, (jnp.zeros_like(a0), a0))
-    f = [I[i] @ a + spatial.cross_force(v, I[i] @ v) for i, (v, a) in enumerate(va)]
-    if f_ext is not None:
-        f = [f[i] - f_ext[i] for i in range(model.nbodies)]
+    a0 = _gravity_acceleration(model, gravity, R.dtype)
+    v, a = tree.forward_pass(model, forward, (R, p, vJ, aJ), (jnp.zeros_like(a0), a0))
 
-    # Pass 2 (leaves to root): accumulate wrenches, project onto the joints.
-    f = tree.backward_pass(model, f, lambda i, fi: spatial.force_to_parent(Xup[i], fi))
-    return jnp.concatenate([S[i].T @ f[i] for i in range(model.nbodies)])
+    # Net wrench on each body (Newton-Euler), then pass 2 (leaves to root): accumulate.
+    I = body_inertias(model).astype(R.dtype)
+    f = _bmv(I, a) + jax.vmap(spatial.cross_force)(v, _bmv(I, v))
+    if f_ext is not None:
+        f = f - f_ext
+    f = tree.backward_pass(model, lambda x, fi: spatial.force_to_parent(x, fi), (R, p), f)
+    return layout.unpad(_bmtv(S, f))
 
 
 def inverse_dynamics(model: Model, q, qd, qdd, f_ext=None):
@@ -107,36 +119,38 @@ def joint_damping_forces(model: Model, qd):
 
 
 def mass_matrix(model: Model, q):
-    """Joint-space mass matrix ``M(q)`` (nv, nv), symmetric positive definite (CRBA),
-    armature on the diagonal."""
+    """Joint-space mass matrix ``M(q)`` (nv, nv), symmetric positive definite, armature on
+    the diagonal.
+
+    Composite-rigid-body algorithm in a world-aligned frame at body 0's origin, vectorised
+    over bodies: ``M[d1, d2] = Sw_d1^T IC_b(d2) Sw_d2`` when dof d1's body is d2's body or one
+    of its ancestors, with ``Sw`` the dof axes and ``IC`` the subtree inertias in that frame.
+    """
     q = check_state(model, q=q)
-    Xup = parent_transforms(model, q)
-    S = motion_subspaces(model)
+    layout = joint_layout(model)
+    R, p = parent_transforms(model, q)
+    Rw, pw = world_transforms(model, (R, p))
+    X_ref_body = (Rw, pw - pw[0])  # a world-aligned frame at body 0 keeps float32 accurate
+    dtype = R.dtype
 
-    # Pass 1 (leaves to root): composite inertia of each subtree, in its root body's frame.
-    IC = tree.backward_pass(model, _body_inertias(model),
-                            lambda i, ICi: spatial.inertia_to_parent(Xup[i], ICi))
+    # Subtree (composite) inertias: a static ancestor-mask sum of the bodies' inertias.
+    Iw = jax.vmap(spatial.inertia_to_parent)(X_ref_body, body_inertias(model).astype(dtype))
+    A = tree.ancestor_mask(model)
+    IC = jnp.einsum("ij,jkl->ikl", jnp.asarray(A, dtype), Iw)
 
-    # Pass 2: for each body, carry F = IC S up the chain to fill row blocks of M.
-    M = jnp.zeros((model.nv, model.nv), jnp.result_type(q, model.dtype))
-    for i in range(model.nbodies):
-        F = IC[i] @ S[i]
-        si = model.v_slice(i)
-        M = M.at[si, si].set(S[i].T @ F)
-        j = i
-        for k in tree.ancestors(model, i):
-            F = _forces_to_parent(Xup[j], F)
-            block = S[k].T @ F
-            sk = model.v_slice(k)
-            M = M.at[sk, si].set(block)
-            M = M.at[si, sk].set(block.T)
-            j = k
-    return M + jnp.diag(model.armature)
+    # Dof axes in the reference frame, and F = IC S for each dof.
+    S = motion_subspaces(model, layout).astype(dtype)
+    to_ref = jax.vmap(jax.vmap(spatial.motion_to_parent, in_axes=(None, 1), out_axes=1))
+    Sw = to_ref(X_ref_body, S)  # (nbodies, 6, W)
+    F = IC @ Sw
+    flat = lambda X: X.transpose(0, 2, 1).reshape(-1, 6)[layout.dof_flat]  # (nv, 6)
+    Sw_d, F_d = flat(Sw), flat(F)
+    M_full = Sw_d @ F_d.T
 
-
-def _forces_to_parent(X, F):
-    """``force_to_parent`` on every column of F (6, n)."""
-    return jnp.stack([spatial.force_to_parent(X, F[:, c]) for c in range(F.shape[1])], axis=1)
+    A_dof = A[layout.dof_body][:, layout.dof_body]  # d1's body is d2's or an ancestor
+    upper = jnp.where(A_dof, M_full, 0.0)
+    lower = jnp.where(A_dof.T & ~A_dof, M_full.T, 0.0)
+    return upper + lower + jnp.diag(model.armature).astype(dtype)
 
 
 def forward_dynamics(model: Model, q, qd, tau, f_ext=None):
@@ -151,50 +165,54 @@ def forward_dynamics(model: Model, q, qd, tau, f_ext=None):
     """
     q, qd, tau = check_state(model, q=q, qd=qd, tau=tau)
     f_ext = check_external_forces(model, f_ext)
-    Xup = parent_transforms(model, q)
-    S = motion_subspaces(model)
-    I = _body_inertias(model)
-    nb = model.nbodies
+    layout = joint_layout(model)
+    R, p = parent_transforms(model, q)
+    dtype = R.dtype
+    S = motion_subspaces(model, layout).astype(dtype)
+    I = body_inertias(model).astype(dtype)
 
-    # Pass 1 (root to leaves): twists, velocity-product accelerations c, bias forces pA.
-    v = tree.forward_pass(
-        model,
-        lambda i, vp: spatial.motion_to_child(Xup[i], vp) + S[i] @ qd[model.v_slice(i)],
-        jnp.zeros(6, jnp.result_type(q, qd, model.dtype)),
-    )
-    c = [spatial.cross_motion(v[i], S[i] @ qd[model.v_slice(i)]) for i in range(nb)]
-    pA = [spatial.cross_force(v[i], I[i] @ v[i]) for i in range(nb)]
+    # Pass 1 (root to leaves): twists v, velocity-product accelerations c, bias forces pA.
+    vJ = joint_twists(model, S, qd)
+    v = _propagate_velocities(model, (R, p), vJ)
+    c = jax.vmap(spatial.cross_motion)(v, vJ)
+    pA = jax.vmap(spatial.cross_force)(v, _bmv(I, v))
     if f_ext is not None:
-        pA = [pA[i] - f_ext[i] for i in range(nb)]
+        pA = pA - f_ext
+    tau_pad = layout.pad(tau.astype(dtype))
+    # Padded (unused) columns get a unit pivot so that D stays invertible; their qdd is 0.
+    pivot = layout.pad(model.armature.astype(dtype)) + jnp.asarray(~layout.column_mask, dtype)
+
+    def articulate(x, IA, pA_i):
+        """U = IA S, D^-1, u = tau - S^T pA, and the wrench passed to the parent."""
+        S_i, c_i, tau_i, pivot_i = x[2], x[3], x[4], x[5]
+        U = IA @ S_i
+        Dinv = _inverse_spd(S_i.T @ U + jnp.diag(pivot_i))
+        u = tau_i - S_i.T @ pA_i
+        Ia = IA - U @ Dinv @ U.T
+        pa = pA_i + Ia @ c_i + U @ (Dinv @ u)
+        return U, Dinv, u, Ia, pa
+
+    def to_parent(x, IA_pA):
+        *_, Ia, pa = articulate(x, *IA_pA)
+        X = x[:2]
+        return spatial.inertia_to_parent(X, Ia), spatial.force_to_parent(X, pa)
 
     # Pass 2 (leaves to root): articulated inertias IA and bias forces pA.
-    U, Dinv, u = [None] * nb, [None] * nb, [None] * nb
-
-    def to_parent(i, IA_pA):
-        IA, p = IA_pA
-        si = model.v_slice(i)
-        U[i] = IA @ S[i]
-        D = S[i].T @ U[i] + jnp.diag(model.armature[si])
-        Dinv[i] = _inverse_spd(D)
-        u[i] = tau[si] - S[i].T @ p
-        Ia = IA - U[i] @ Dinv[i] @ U[i].T
-        pa = p + Ia @ c[i] + U[i] @ (Dinv[i] @ u[i])
-        return spatial.inertia_to_parent(Xup[i], Ia), spatial.force_to_parent(Xup[i], pa)
-
-    tree.backward_pass(model, list(zip(I, pA)), to_parent,
-                       add=lambda a, b: (a[0] + b[0], a[1] + b[1]))
+    inputs = (R, p, S, c, tau_pad, pivot)
+    IA, pA = tree.backward_pass(model, to_parent, inputs, (I, pA))
+    U, Dinv, u, _, _ = jax.vmap(articulate)(inputs, IA, pA)
 
     # Pass 3 (root to leaves): accelerations.
-    qdd = [None] * nb
+    def accelerate(x, parent):
+        X, S_i, c_i, U_i, Dinv_i, u_i = x[:2], x[2], x[3], x[4], x[5], x[6]
+        a = spatial.motion_to_child(X, parent[0]) + c_i
+        qdd_i = Dinv_i @ (u_i - U_i.T @ a)
+        return a + S_i @ qdd_i, qdd_i
 
-    def accelerate(i, a_parent):
-        a = spatial.motion_to_child(Xup[i], a_parent) + c[i]
-        qdd[i] = Dinv[i] @ (u[i] - U[i].T @ a)
-        return a + S[i] @ qdd[i]
-
-    a0 = _gravity_acceleration(model, None).astype(v[0].dtype)
-    tree.forward_pass(model, accelerate, a0)
-    return jnp.concatenate(qdd)
+    a0 = _gravity_acceleration(model, None, dtype)
+    _, qdd = tree.forward_pass(model, accelerate, (R, p, S, c, U, Dinv, u),
+                               (a0, jnp.zeros(layout.width, dtype)))
+    return layout.unpad(qdd)
 
 
 def _inverse_spd(D):

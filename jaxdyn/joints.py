@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from . import spatial
 from .model import BALL, CONTINUOUS, FREE, JOINT_DIMS, PRISMATIC, REVOLUTE, Model
@@ -48,6 +49,78 @@ def motion_subspace(joint_type: str, axis):
     if joint_type == FREE:
         return jnp.eye(6, dtype=dtype)
     raise ValueError(f"unknown joint type {joint_type!r}")
+
+
+class JointLayout:
+    """Static index maps for the padded joint space: every body gets ``width`` velocity
+    columns (the model's largest joint nv); unused columns point at a zero slot.
+
+    Attributes (NumPy, static):
+        width: W = max nv over joints.
+        v_index: (nbodies, W) index into ``concat(qd, [0])`` of each column.
+        column_mask: (nbodies, W) True for real columns.
+        dof_flat: (nv,) index of each dof in the flattened (nbodies * W) padded vector.
+        dof_body: (nv,) the body each dof moves.
+        groups: {joint_type: (bodies (k,), q_index (k, nq_type))}.
+    """
+
+    def __init__(self, joint_types: tuple[str, ...]):
+        nq_per = [JOINT_DIMS[t][0] for t in joint_types]
+        dims = [JOINT_DIMS[t][1] for t in joint_types]
+        q_offsets = np.cumsum([0] + nq_per)[:-1]
+        v_offsets = np.cumsum([0] + dims)[:-1]
+        nb, nv = len(joint_types), int(sum(dims))
+        self.width = W = max(dims) if dims else 1
+        self.v_index = np.full((nb, W), nv, dtype=np.int32)
+        self.column_mask = np.zeros((nb, W), dtype=bool)
+        self.dof_flat = np.zeros(nv, dtype=np.int32)
+        self.dof_body = np.zeros(nv, dtype=np.int32)
+        for i, n in enumerate(dims):
+            o = int(v_offsets[i])
+            self.v_index[i, :n] = np.arange(o, o + n)
+            self.column_mask[i, :n] = True
+            self.dof_flat[o:o + n] = i * W + np.arange(n)
+            self.dof_body[o:o + n] = i
+        self.groups = {}
+        for jt in dict.fromkeys(joint_types):
+            bodies = np.array([i for i, t in enumerate(joint_types) if t == jt], np.int32)
+            q_index = np.array([np.arange(q_offsets[i], q_offsets[i] + JOINT_DIMS[jt][0])
+                                for i in bodies], np.int32)
+            self.groups[jt] = (bodies, q_index)
+
+    def pad(self, x):
+        """(nv,) velocity-space vector to (nbodies, W) columns."""
+        return jnp.concatenate([x, jnp.zeros(1, x.dtype)])[self.v_index]
+
+    def unpad(self, x_padded):
+        """(nbodies, W) columns back to the (nv,) vector."""
+        return x_padded.reshape(-1)[self.dof_flat]
+
+
+def joint_transforms(model: Model, q, layout: JointLayout):
+    """``X_joint_child`` of every body at ``q``: (R (nbodies, 3, 3), p (nbodies, 3)),
+    computed per joint type for all bodies of that type at once."""
+    nb = model.nbodies
+    dtype = jnp.result_type(q, model.dtype)
+    R = jnp.zeros((nb, 3, 3), dtype)
+    p = jnp.zeros((nb, 3), dtype)
+    for jt, (bodies, q_index) in layout.groups.items():
+        Rg, pg = jax.vmap(lambda a, qi, jt=jt: joint_transform(jt, a, qi))(
+            model.joint_axis[bodies].astype(dtype), q[q_index])
+        R = R.at[bodies].set(Rg)
+        p = p.at[bodies].set(pg)
+    return R, p
+
+
+def motion_subspaces(model: Model, layout: JointLayout):
+    """Padded motion subspaces ``S`` (nbodies, 6, W) in the body frames (zero columns where
+    a joint has fewer than W dofs)."""
+    nb, W = model.nbodies, layout.width
+    S = jnp.zeros((nb, 6, W), model.dtype)
+    for jt, (bodies, _) in layout.groups.items():
+        Sg = jax.vmap(lambda a, jt=jt: motion_subspace(jt, a))(model.joint_axis[bodies])
+        S = S.at[bodies, :, : Sg.shape[-1]].set(Sg)
+    return S
 
 
 def neutral_configuration(model: Model):

@@ -2,33 +2,39 @@
 
 from __future__ import annotations
 
+import functools
+
+import jax
 import jax.numpy as jnp
 
 from . import spatial, tree
 from .checks import check_state
-from .joints import joint_transform, motion_subspace
+from .joints import JointLayout, joint_transforms
 from .model import Model
 
 
+_layout = functools.lru_cache(maxsize=256)(JointLayout)
+
+
+def joint_layout(model: Model) -> JointLayout:
+    """The model's padded joint-space index maps (cached per joint-type tuple)."""
+    return _layout(model.joint_types)
+
+
 def parent_transforms(model: Model, q):
-    """Per body ``X_parent_body`` at ``q``: a list of (R (3, 3), p (3,)) (Featherstone's Xup)."""
-    out = []
-    for i, jt in enumerate(model.joint_types):
-        X_joint = joint_transform(jt, model.joint_axis[i], q[model.q_slice(i)])
-        out.append(spatial.compose((model.joint_rotation[i], model.joint_translation[i]), X_joint))
-    return out
-
-
-def motion_subspaces(model: Model):
-    """Per body motion subspace ``S`` (6, nv_i) in the body frame."""
-    return [motion_subspace(jt, model.joint_axis[i]) for i, jt in enumerate(model.joint_types)]
+    """``X_parent_body`` of every body at ``q`` (Featherstone's Xup):
+    (R (nbodies, 3, 3), p (nbodies, 3))."""
+    Rj, pj = joint_transforms(model, q, joint_layout(model))
+    R0, p0 = model.joint_rotation.astype(Rj.dtype), model.joint_translation.astype(Rj.dtype)
+    return R0 @ Rj, jnp.einsum("bij,bj->bi", R0, pj) + p0
 
 
 def world_transforms(model: Model, Xup):
-    """``X_world_body`` per body (list of (R, p)) from the parent transforms ``Xup``."""
-    dtype = model.dtype
-    world = (jnp.eye(3, dtype=dtype), jnp.zeros(3, dtype))
-    return tree.forward_pass(model, lambda i, X_w_parent: spatial.compose(X_w_parent, Xup[i]), world)
+    """``X_world_body`` of every body from the parent transforms ``Xup`` (root to leaves)."""
+    R, p = Xup
+    world = (jnp.eye(3, dtype=R.dtype), jnp.zeros(3, R.dtype))
+    return tree.forward_pass(model, lambda X, X_w_parent: spatial.compose(X_w_parent, X),
+                             (R, p), world)
 
 
 def forward_kinematics(model: Model, q):
@@ -41,8 +47,7 @@ def forward_kinematics(model: Model, q):
         frame's origin in the world frame (``X_world_body``).
     """
     q = check_state(model, q=q)
-    X = world_transforms(model, parent_transforms(model, q))
-    return jnp.stack([x[0] for x in X]), jnp.stack([x[1] for x in X])
+    return world_transforms(model, parent_transforms(model, q))
 
 
 def frame_poses(model: Model, q):
@@ -52,25 +57,32 @@ def frame_poses(model: Model, q):
         (R (nframes, 3, 3), p (nframes, 3)).
     """
     R_b, p_b = forward_kinematics(model, q)
-    dtype = R_b.dtype
-    Rs, ps = [], []
-    for k, b in enumerate(model.frame_bodies):
-        X_b_f = (model.frame_rotation[k], model.frame_translation[k])
-        X_w_b = (jnp.eye(3, dtype=dtype), jnp.zeros(3, dtype)) if b < 0 else (R_b[b], p_b[b])
-        R, p = spatial.compose(X_w_b, X_b_f)
-        Rs.append(R)
-        ps.append(p)
-    return jnp.stack(Rs), jnp.stack(ps)
+    # The world is the extra body slot at the end.
+    R_b = jnp.concatenate([R_b, jnp.eye(3, dtype=R_b.dtype)[None]])
+    p_b = jnp.concatenate([p_b, jnp.zeros((1, 3), p_b.dtype)])
+    idx = jnp.array([b if b >= 0 else model.nbodies for b in model.frame_bodies], jnp.int32)
+    return jax.vmap(spatial.compose)((R_b[idx], p_b[idx]),
+                                     (model.frame_rotation, model.frame_translation))
+
+
+def joint_twists(model: Model, S, qd):
+    """Joint twists ``S_i qd_i`` (nbodies, 6) from padded subspaces ``S`` (nbodies, 6, W)."""
+    return jnp.einsum("bij,bj->bi", S, joint_layout(model).pad(qd))
 
 
 def body_velocities(model: Model, q, qd):
     """Twist of every body in its own frame, [angular; linear], shape (nbodies, 6)."""
+    from .joints import motion_subspaces
+
     q, qd = check_state(model, q=q, qd=qd)
-    Xup = parent_transforms(model, q)
-    S = motion_subspaces(model)
+    R, p = parent_transforms(model, q)
+    vJ = joint_twists(model, motion_subspaces(model, joint_layout(model)), qd)
+    return _propagate_velocities(model, (R, p), vJ)
 
-    def step(i, v_parent):
-        return spatial.motion_to_child(Xup[i], v_parent) + S[i] @ qd[model.v_slice(i)]
 
-    v = tree.forward_pass(model, step, jnp.zeros(6, dtype=jnp.result_type(q, model.dtype)))
-    return jnp.stack(v)
+def _propagate_velocities(model: Model, Xup, vJ):
+    """Root to leaves: ``v_i = X_i v_parent + vJ_i``."""
+    R, p = Xup
+    return tree.forward_pass(
+        model, lambda x, v_parent: spatial.motion_to_child(x[:2], v_parent) + x[2],
+        (R, p, vJ), jnp.zeros(6, vJ.dtype))

@@ -1,9 +1,18 @@
 """How the kinematic tree is walked: the one place that decides it.
 
-Kernels describe per-body math as small functions; these passes apply them root-to-leaves
-or leaves-to-root. The present strategy is a Python loop unrolled at trace time (simple and
-fast for arm-sized models); the performance issue measures the alternatives (``lax.scan``
-over bodies, depth levels with vmap) against it, and a change of strategy happens here only.
+Kernels express per-body math as small functions of ONE body's data; the passes here apply
+them root-to-leaves or leaves-to-root over arrays with a leading body axis. Everything that
+does not depend on the parent (joint transforms, motion subspaces, inertias) is computed for
+all bodies at once outside the passes, so the serial part stays small.
+
+Strategies:
+
+* ``"scan"`` (default): ``lax.scan`` over bodies in topological order, parents read from a
+  buffer by index. Compile time is independent of the number of bodies.
+* ``"unrolled"``: a Python loop unrolled at trace time. Compile time grows with bodies.
+
+The performance issue measures these (and depth-level vectorisation) and may change the
+default; a change of strategy happens here only.
 """
 
 from __future__ import annotations
@@ -11,37 +20,109 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
 from .model import Model
 
+STRATEGIES = ("scan", "unrolled")
+DEFAULT_STRATEGY = "scan"
 
-def forward_pass(model: Model, step: Callable[[int, Any], Any], root: Any) -> list:
-    """Root-to-leaves: ``out[i] = step(i, out[parent(i)])``, with ``root`` as the world's value.
+tree_map = jax.tree_util.tree_map
 
-    Returns the list of per-body outputs (any pytree per body).
+
+def _parent_slots(model: Model) -> np.ndarray:
+    """Parent index per body, with the world mapped to the extra slot ``nbodies``."""
+    nb = model.nbodies
+    return np.array([p if p >= 0 else nb for p in model.parents], dtype=np.int32)
+
+
+def _take(tree, i):
+    return tree_map(lambda a: a[i], tree)
+
+
+def forward_pass(model: Model, step: Callable[[Any, Any], Any], inputs: Any, root: Any,
+                 strategy: str | None = None) -> Any:
+    """Root-to-leaves: ``out[i] = step(inputs[i], out[parent(i)])``, the world's value being
+    ``root``.
+
+    Args:
+        inputs: pytree of arrays with a leading body axis (nbodies, ...).
+        root: pytree with the structure of one body's output.
+    Returns:
+        pytree of outputs with a leading body axis.
     """
-    out: list = [None] * model.nbodies
-    for i, parent in enumerate(model.parents):
-        out[i] = step(i, root if parent < 0 else out[parent])
-    return out
+    strategy = strategy or DEFAULT_STRATEGY
+    nb = model.nbodies
+    parents = _parent_slots(model)
+    if strategy == "unrolled":
+        outs = []
+        for i in range(nb):
+            parent_value = root if parents[i] == nb else outs[parents[i]]
+            outs.append(step(_take(inputs, i), parent_value))
+        return tree_map(lambda *xs: jnp.stack(xs), *outs)
+    if strategy != "scan":
+        raise ValueError(f"unknown tree strategy {strategy!r}; choose from {STRATEGIES}")
+
+    buffer = tree_map(lambda r: jnp.broadcast_to(r, (nb + 1,) + jnp.shape(r)), root)
+
+    def body(buf, xs):
+        i, parent, x = xs
+        value = step(x, _take(buf, parent))
+        buf = tree_map(lambda b, v: b.at[i].set(v.astype(b.dtype)), buf, value)
+        return buf, None
+
+    buffer, _ = lax.scan(body, buffer, (jnp.arange(nb), jnp.asarray(parents), inputs))
+    return tree_map(lambda b: b[:nb], buffer)
 
 
-def backward_pass(
-    model: Model, values: list, to_parent: Callable[[int, Any], Any], add: Callable = None
-) -> list:
+def backward_pass(model: Model, to_parent: Callable[[Any, Any], Any], inputs: Any,
+                  values: Any, strategy: str | None = None) -> Any:
     """Leaves-to-root accumulation: for ``i`` from the last body to the first,
-    ``values[parent(i)] = add(values[parent(i)], to_parent(i, values[i]))``.
+    ``values[parent(i)] += to_parent(inputs[i], values[i])`` (world contributions dropped).
 
-    ``values[i]`` is final (all children added) when ``to_parent(i, ...)`` is called, so
-    ``to_parent`` may also record per-body results. Returns the accumulated list.
+    ``values[i]`` is final (every child added) when ``to_parent`` sees it.
+    Returns the accumulated values (leading body axis).
     """
-    values = list(values)
-    add = add or (lambda a, b: a + b)
-    for i in reversed(range(model.nbodies)):
-        parent = model.parents[i]
-        contribution = to_parent(i, values[i])
-        if parent >= 0:
-            values[parent] = add(values[parent], contribution)
-    return values
+    strategy = strategy or DEFAULT_STRATEGY
+    nb = model.nbodies
+    parents = _parent_slots(model)
+    if strategy == "unrolled":
+        vals = [_take(values, i) for i in range(nb)]
+        for i in reversed(range(nb)):
+            if parents[i] < nb:
+                c = to_parent(_take(inputs, i), vals[i])
+                vals[parents[i]] = tree_map(jnp.add, vals[parents[i]], c)
+        return tree_map(lambda *xs: jnp.stack(xs), *vals)
+    if strategy != "scan":
+        raise ValueError(f"unknown tree strategy {strategy!r}; choose from {STRATEGIES}")
+
+    buffer = tree_map(lambda v: jnp.concatenate([v, jnp.zeros_like(v[:1])]), values)
+
+    def body(buf, xs):
+        i, parent, x = xs
+        c = to_parent(x, _take(buf, i))
+        buf = tree_map(lambda b, ci: b.at[parent].add(ci.astype(b.dtype)), buf, c)
+        return buf, None
+
+    order = np.arange(nb)[::-1]
+    buffer, _ = lax.scan(body, buffer, (jnp.asarray(order), jnp.asarray(parents[order]),
+                                        _take(inputs, order)))
+    return tree_map(lambda b: b[:nb], buffer)
+
+
+def ancestor_mask(model: Model) -> np.ndarray:
+    """(nbodies, nbodies) boolean ``A[i, j]``: body ``i`` is ``j`` or an ancestor of ``j``."""
+    nb = model.nbodies
+    A = np.eye(nb, dtype=bool)
+    for j in range(nb):
+        k = model.parents[j]
+        while k >= 0:
+            A[k, j] = True
+            k = model.parents[k]
+    return A
 
 
 def ancestors(model: Model, i: int) -> tuple[int, ...]:

@@ -1,0 +1,407 @@
+"""Command line: ``python -m jaxdyn demo`` and ``python -m jaxdyn info PATH``.
+
+* ``demo``: inverse dynamics, mass matrix and forward dynamics of the embedded Franka Panda on
+  a batch of random states (``jit`` + ``vmap``, float32 unless you enabled x64), with compile
+  and run times apart, then a check against MuJoCo MJX (and MuJoCo C in float64) on a sample.
+* ``info PATH``: a summary of a URDF or MJCF file as jaxdyn reads it: bodies, joints, nq/nv,
+  total mass.
+
+``main(argv)`` returns the exit status: 0 on success, 2 on a usage error or a file that
+cannot be read (one line on stderr, no traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import math
+import os
+import sys
+import time
+import xml.etree.ElementTree as ET
+
+#: Number of states of the demo's comparison with MuJoCo / MJX.
+SAMPLE = 64
+
+
+class CliError(Exception):
+    """A problem to report as one line on stderr, with exit status 2."""
+
+
+def main(argv=None) -> int:
+    """Run the command line with ``argv`` (default ``sys.argv[1:]``); return the exit status."""
+    parser = _parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help (0) or a usage error (2): argparse has printed why
+        return int(e.code or 0)
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return args.run(args)
+    except CliError as e:
+        print(f"jaxdyn {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"jaxdyn {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+def _positive_int(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
+    return n
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m jaxdyn",
+        description="jaxdyn: differentiable, batched rigid-body dynamics in pure JAX.")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+
+    d = sub.add_parser(
+        "demo", help="time batched dynamics of the embedded Panda and check them against MJX",
+        description="Evaluate inverse dynamics, the mass matrix and forward dynamics of the "
+                    "embedded Franka Panda on a batch of random states with jax.jit + "
+                    "jax.vmap, then compare a sample with MuJoCo MJX and MuJoCo C.")
+    d.add_argument("--batch", type=_positive_int, default=100_000, metavar="N",
+                   help="number of random states (default: 100000)")
+    d.add_argument("--chunk", type=_positive_int, default=10_000, metavar="N",
+                   help="states per jitted call (default: 10000)")
+    d.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    d.add_argument("--no-mjx", action="store_true",
+                   help="skip the MJX comparison (it compiles for about 20-60 s on a CPU)")
+    d.set_defaults(run=_demo)
+
+    i = sub.add_parser(
+        "info", help="summarise a URDF or MJCF file",
+        description="Print the bodies, joints, nq/nv and total mass of a URDF (.urdf) or "
+                    "MJCF (.xml, .mjcf) file as jaxdyn loads it.")
+    i.add_argument("path", metavar="PATH", help="a .urdf, .xml or .mjcf file")
+    i.add_argument("--floating-base", action="store_true",
+                   help="URDF only: give the root link a free joint (6 dofs, 7 coordinates)")
+    i.set_defaults(run=_info)
+    return p
+
+
+# --------------------------------------------------------------------------------------------
+# demo
+
+
+def _progress(text: str, final: bool = False) -> None:
+    """One status line, redrawn in place on a terminal; only the final state otherwise."""
+    if sys.stdout.isatty():
+        print("\r" + text.ljust(78), end="\n" if final else "", flush=True)
+    elif final:
+        print(text, flush=True)
+
+
+def _demo(args) -> int:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    import jaxdyn
+    from jaxdyn.robots.panda import panda
+
+    t_start = time.perf_counter()
+    model = panda()  # JAX's default dtype: float32 unless x64 is enabled
+    dtype = np.dtype(model.dtype)
+    n, nv = args.batch, model.nv
+    chunk = min(args.chunk, n)
+    n_chunks = math.ceil(n / chunk)
+    n_pad = n_chunks * chunk  # every call has the same shape: one compile per kernel
+    dev = jax.devices()[0]
+    print(f"jaxdyn {jaxdyn.__version__} demo: Franka Panda (7 dof), {n} random states, "
+          f"{dtype.name}, on {dev.platform.upper()} ({dev.device_kind}, "
+          f"{os.cpu_count()} CPU cores)")
+
+    # Random states: q uniform within the joint limits, qd, qdd, tau standard normal.
+    kq, kv, ka, kt = jax.random.split(jax.random.PRNGKey(args.seed), 4)
+    sample_q = jax.jit(jax.vmap(jaxdyn.random_configuration, in_axes=(None, 0)))
+    q = sample_q(model, jax.random.split(kq, n_pad))
+    qd, qdd, tau = (jax.random.normal(k, (n_pad, nv), dtype) for k in (kv, ka, kt))
+    chunks = [tuple(x[c * chunk:(c + 1) * chunk] for x in (q, qd, qdd, tau))
+              for c in range(n_chunks)]
+    jax.block_until_ready(chunks)
+
+    kernels = {
+        "inverse_dynamics": lambda m, q, qd, qdd, tau: jaxdyn.inverse_dynamics(m, q, qd, qdd),
+        "mass_matrix": lambda m, q, qd, qdd, tau: jaxdyn.mass_matrix(m, q),
+        "forward_dynamics": lambda m, q, qd, qdd, tau: jaxdyn.forward_dynamics(m, q, qd, tau),
+    }
+    rows, results = {}, {}
+    print(f"Each kernel is compiled once for a chunk of {chunk} states (jax.jit(jax.vmap(f))), "
+          f"then run on {n_chunks} chunk(s).")
+    for k, (name, f) in enumerate(kernels.items(), 1):
+        tag = f"[{k}/{len(kernels)}] {name}"
+        _progress(f"{tag}: compiling ...")
+        t0 = time.perf_counter()
+        exe = jax.jit(jax.vmap(f, in_axes=(None, 0, 0, 0, 0))).lower(model, *chunks[0]).compile()
+        t_compile = time.perf_counter() - t0
+        jax.block_until_ready(exe(model, *chunks[0]))  # warm-up call, not timed
+        outs = []
+        t0 = time.perf_counter()
+        for c, args_c in enumerate(chunks):
+            outs.append(jax.block_until_ready(exe(model, *args_c)))
+            _progress(f"{tag}: compiled in {t_compile:.1f} s, running chunk {c + 1}/{n_chunks}")
+        t_run = time.perf_counter() - t0
+        _progress(f"{tag}: compiled in {t_compile:.1f} s, {n_pad} states in {t_run:.3f} s",
+                  final=True)
+        results[name] = np.asarray(jnp.concatenate(outs)[:n], dtype=np.float64)
+        rows[name] = [t_compile, t_run, 1e6 * t_run / n_pad]
+
+    # The three kernels agree with each other on every state, no reference needed:
+    # ID = M qdd + h and M FD + h = tau, so M (FD - qdd) = tau - ID.
+    state = [np.asarray(x[:n], dtype=np.float64) for x in (q, qd, qdd, tau)]
+    lhs = np.einsum("bij,bj->bi", results["mass_matrix"], results["forward_dynamics"] - state[2])
+    rhs = state[3] - results["inverse_dynamics"]
+    consistency = float(np.max(np.abs(lhs - rhs).max(1) / np.abs(rhs).max(1)))
+
+    m = min(SAMPLE, n)
+    ours = {name: r[:m] for name, r in results.items()}
+    sample = [x[:m] for x in state]
+    errors = {"mjx": {}, "mujoco": {}}
+    notes = []
+    refs = _mujoco_references(model, sample, with_mjx=not args.no_mjx, notes=notes)
+    for which, ref in refs.items():
+        for name in kernels:
+            a = ours[name].reshape(m, -1)
+            b = ref[name].reshape(m, -1)
+            errors[which][name] = float(np.max(np.abs(a - b).max(1) / np.abs(b).max(1)))
+
+    print()
+    header = ["kernel", "batch", "compile s", "run s", "per state µs",
+              "max rel. error vs MJX", "vs MuJoCo C (f64)"]
+    table = []
+    for name, (tc, tr, per) in rows.items():
+        table.append([name, str(n), f"{tc:.2f}", f"{tr:.4f}" if tr < 1 else f"{tr:.2f}",
+                      f"{per:.2f}",
+                      _fmt_err(errors["mjx"].get(name)), _fmt_err(errors["mujoco"].get(name))])
+    _print_table(header, table)
+    print()
+    print(f"run s: all {n_pad} states once compiled (after one untimed warm-up call); "
+          "per state µs = run s / states.")
+    print(f"errors: on {m} states, max over states of max|jaxdyn - ref| / max|ref| "
+          f"(jaxdyn in {dtype.name}).")
+    print(f"self-consistency on all {n} states: M (FD - qdd) = tau - ID holds to a relative "
+          f"{consistency:.1e}.")
+    for line in notes:
+        print(line)
+    print(f"total demo time: {time.perf_counter() - t_start:.1f} s")
+    return 0
+
+
+def _fmt_err(e) -> str:
+    return "skipped" if e is None else f"{e:.1e}"
+
+
+def _print_table(header, rows) -> None:
+    widths = [max(len(r[c]) for r in [header, *rows]) for c in range(len(header))]
+
+    def line(cells):
+        return " | ".join(cell.ljust(w) if c == 0 else cell.rjust(w)
+                          for c, (cell, w) in enumerate(zip(cells, widths)))
+
+    print(line(header))
+    print("-+-".join("-" * w for w in widths))
+    for r in rows:
+        print(line(r))
+
+
+def _mujoco_references(model, sample, with_mjx: bool, notes: list) -> dict:
+    """ID, M and FD of MuJoCo C (float64) and MJX on the sample states, in jaxdyn's order.
+
+    Returns ``{"mujoco": {...}, "mjx": {...}}`` with the references that could be computed;
+    why any is missing goes into ``notes``.
+    """
+    import numpy as np
+
+    try:
+        import mujoco
+    except ImportError:
+        notes.append("MuJoCo is not installed (pip install mujoco mujoco-mjx): "
+                     "skipped the comparison with MuJoCo and MJX.")
+        return {}
+    try:
+        from jaxdyn.io.mujoco import to_mjcf
+    except ImportError:
+        notes.append("jaxdyn.io.mujoco.to_mjcf is not available: skipped the comparison "
+                     "with MuJoCo and MJX.")
+        return {}
+
+    mj = mujoco.MjModel.from_xml_string(to_mjcf(model))
+    # Rigid-body terms only: no contacts, limits, springs or dampers.
+    bits = mujoco.mjtDisableBit
+    for bit in (bits.mjDSBL_CONSTRAINT, bits.mjDSBL_SPRING, bits.mjDSBL_DAMPER):
+        mj.opt.disableflags |= int(bit)
+    # The Panda's joints are all hinges: MuJoCo's qpos/qvel/qacc are jaxdyn's q/qd/qdd, up
+    # to the order of the dofs, matched here by joint name.
+    dof = np.array([mj.jnt_dofadr[mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, name)]
+                    for name in model.joint_names])
+    q, qd, qdd, tau = sample
+    m, nv = q.shape[0], model.nv
+
+    out = {}
+    ref = {"inverse_dynamics": np.zeros((m, nv)), "mass_matrix": np.zeros((m, nv, nv)),
+           "forward_dynamics": np.zeros((m, nv))}
+    d = mujoco.MjData(mj)
+    for s in range(m):
+        d.qpos[dof], d.qvel[dof], d.qacc[dof] = q[s], qd[s], qdd[s]
+        mujoco.mj_inverse(mj, d)
+        ref["inverse_dynamics"][s] = d.qfrc_inverse[dof]
+        ref["mass_matrix"][s] = _mj_full_m(mujoco, mj, d)[np.ix_(dof, dof)]
+        d.qfrc_applied[:] = 0
+        d.qfrc_applied[dof] = tau[s]
+        mujoco.mj_forward(mj, d)
+        ref["forward_dynamics"][s] = d.qacc[dof]
+    out["mujoco"] = ref
+
+    if not with_mjx:
+        notes.append("--no-mjx: skipped the comparison with MJX.")
+        return out
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):  # MJX prints about optional backends
+            from mujoco import mjx
+    except ImportError:
+        notes.append("MuJoCo MJX is not installed (pip install mujoco-mjx): "
+                     "skipped the comparison with MJX.")
+        return out
+
+    import jax
+    import jax.numpy as jnp
+
+    try:
+        mx, d0 = mjx.put_model(mj, impl="jax"), None
+        d0 = mjx.make_data(mx, impl="jax")
+    except TypeError:  # MJX before its `impl` argument
+        mx = mjx.put_model(mj)
+        d0 = mjx.make_data(mx)
+    dtype = d0.qpos.dtype
+    dof_j = jnp.asarray(dof)
+
+    def mjx_all(q, qd, qdd, tau):
+        def put(x):
+            return jnp.zeros(nv, dtype).at[dof_j].set(x.astype(dtype))
+
+        di = mjx.inverse(mx, d0.replace(qpos=put(q), qvel=put(qd), qacc=put(qdd)))
+        df = mjx.forward(mx, d0.replace(qpos=put(q), qvel=put(qd), qfrc_applied=put(tau)))
+        M = mjx.full_m(mx, di)
+        return di.qfrc_inverse[dof_j], M[dof_j][:, dof_j], df.qacc[dof_j]
+
+    # Compiled for one state and called per state: on a CPU this compiles about 2x faster
+    # than jit(vmap(...)) of MJX and runs as fast for a small sample.
+    _progress(f"MJX reference: compiling mjx.inverse + mjx.forward for one state "
+              f"(about 20-60 s on a CPU) ...")
+    t0 = time.perf_counter()
+    sample32 = [jnp.asarray(x, dtype) for x in sample]
+    exe = jax.jit(mjx_all).lower(*(x[0] for x in sample32)).compile()
+    t_compile = time.perf_counter() - t0
+    res = [exe(*(x[s] for x in sample32)) for s in range(m)]
+    jax.block_until_ready(res)
+    t_run = time.perf_counter() - t0 - t_compile
+    _progress(f"MJX reference: compiled in {t_compile:.1f} s, {m} states in {t_run:.2f} s "
+              f"({np.dtype(dtype).name})", final=True)
+    out["mjx"] = {name: np.stack([np.asarray(r[k], np.float64) for r in res])
+                  for k, name in enumerate(("inverse_dynamics", "mass_matrix",
+                                            "forward_dynamics"))}
+    return out
+
+
+def _mj_full_m(mujoco, mj, d):
+    import numpy as np
+
+    M = np.zeros((mj.nv, mj.nv))
+    try:
+        mujoco.mj_fullM(mj, d, M)  # MuJoCo >= 3.5 / 4: (m, d, dst)
+    except TypeError:
+        mujoco.mj_fullM(mj, M, d.qM)  # older: (m, dst, qM)
+    return M
+
+
+# --------------------------------------------------------------------------------------------
+# info
+
+_URDF_EXT = (".urdf",)
+_MJCF_EXT = (".xml", ".mjcf")
+
+
+def _load_model(path: str, floating_base: bool):
+    """Load ``path`` with the loader its extension names; every failure is a ``CliError``."""
+    if not os.path.exists(path):
+        raise CliError(f"no such file: {path}")
+    if not os.path.isfile(path):
+        raise CliError(f"not a file: {path}")
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in _URDF_EXT + _MJCF_EXT:
+        raise CliError(f"{path}: unknown file type {ext or '(no extension)'!r}; "
+                       "expected .urdf (URDF) or .xml / .mjcf (MJCF)")
+    if floating_base and ext in _MJCF_EXT:
+        raise CliError(f"{path}: --floating-base is for URDF files; an MJCF file declares "
+                       "its own <freejoint>")
+    try:
+        ET.parse(path)
+    except ET.ParseError as e:
+        raise CliError(f"{path}: malformed XML: {e}") from None
+    except OSError as e:
+        raise CliError(f"cannot read {path}: {e.strerror or e}") from None
+
+    try:
+        if ext in _URDF_EXT:
+            from jaxdyn.io.urdf import load_urdf
+
+            return load_urdf(path, floating_base=floating_base)
+        from jaxdyn.io.mujoco import load_mjcf
+
+        return load_mjcf(path)
+    except ImportError as e:
+        need = "yourdfpy" if ext in _URDF_EXT else "mujoco"
+        raise CliError(f"cannot read {path}: {e} (is {need} installed? pip install {need})"
+                       ) from None
+    except Exception as e:  # the loaders raise ModelError / ValueError naming the problem
+        msg = str(e).strip() or type(e).__name__
+        if path not in msg:
+            msg = f"{path}: {msg}"
+        raise CliError(f"cannot load {msg}") from None
+
+
+def _limits(model, i: int) -> str:
+    import numpy as np
+
+    if model.joint_types[i] in ("ball", "free"):
+        return "-"
+    lo, hi = float(model.q_lower[i]), float(model.q_upper[i])
+    if not (np.isfinite(lo) or np.isfinite(hi)):
+        return "none"
+    unit = "m" if model.joint_types[i] == "prismatic" else "rad"
+    return f"[{lo:.4g}, {hi:.4g}] {unit}"
+
+
+def _info(args) -> int:
+    import numpy as np
+
+    model = _load_model(args.path, args.floating_base)
+    kind = "URDF" if args.path.lower().endswith(_URDF_EXT) else "MJCF"
+    base = "floating base" if model.has_floating_base else "fixed base"
+    print(f"{args.path}: {kind}, {base}")
+    print(f"bodies: {model.nbodies} moving (one joint each; links welded by fixed joints are "
+          f"folded into them), {len(model.frame_names)} named frames")
+    print(f"nq = {model.nq}, nv = {model.nv}")
+    print(f"total mass: {float(model.total_mass()):.6g} kg (moving bodies)")
+    g = np.asarray(model.gravity, dtype=float)
+    print(f"gravity: ({g[0]:g}, {g[1]:g}, {g[2]:g}) m/s^2")
+    print("joints:")
+    header = ["#", "name", "type", "parent body", "child body", "limits"]
+    rows = []
+    for i in range(model.nbodies):
+        parent = "world" if model.parents[i] < 0 else model.body_names[model.parents[i]]
+        rows.append([str(i), model.joint_names[i], model.joint_types[i], parent,
+                     model.body_names[i], _limits(model, i)])
+    _print_table(header, rows)
+    return 0

@@ -1,0 +1,2 @@
+"""Loaders: ``jaxdyn.io.urdf`` (URDF through yourdfpy) and ``jaxdyn.io.mujoco`` (MJCF /
+MjModel)."""

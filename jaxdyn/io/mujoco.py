@@ -1,0 +1,474 @@
+"""MuJoCo bridge: a ``Model`` as MJCF text, and a compiled ``mujoco.MjModel`` as a ``Model``.
+
+    xml = jaxdyn.io.mujoco.to_mjcf(model)             # run the same robot in MuJoCo / MJX
+    mj_model = mujoco.MjModel.from_xml_string(xml)
+    model = jaxdyn.io.mujoco.from_mujoco(mj_model)    # and back
+    model = jaxdyn.io.mujoco.load_mjcf("robot.xml")
+
+``to_mjcf`` writes one nested ``<body>`` per jaxdyn body, placed at its joint placement
+(``pos``/``quat``), so the MuJoCo body frame IS the jaxdyn body frame; the joint sits at the
+body origin with jaxdyn's axis (revolute/continuous -> ``hinge``, prismatic -> ``slide``,
+ball -> ``ball``, free -> ``freejoint``), with ``armature`` and ``damping``; ``<inertial>``
+holds the centre of mass, the mass and the rotational inertia as principal moments
+(``diaginertia``) with their axes (``quat``), computed here in float64: MuJoCo's own
+eigen-solver for ``fullinertia`` loses about 1e-14 relative, this path about 1e-15. Named
+frames become ``<site>``s. Numbers are written with ``repr`` (shortest round-trip form), so
+MuJoCo reads exactly the float64 values of the model. No geoms are written: the model has
+no contacts and renders empty.
+
+Massless bodies. MuJoCo refuses a moving body whose mass or any principal moment of inertia
+is below ``mjMINVAL`` (1e-15): "mass and inertia of moving bodies must be larger than
+mjMINVAL". jaxdyn allows point masses (the 2R arm) and massless intermediate links (a URDF's
+dummy links). ``to_mjcf`` then adds MuJoCo's own ``<compiler boundmass boundinertia>`` at
+``min_inertia`` (default 1e-14 kg and kg m^2) -- only when some body needs it, with an XML
+comment naming those bodies. MuJoCo raises only the values below the bound, so the dynamics
+change by at most that much (1e-14 against the robot's own inertia: invisible at float64
+test tolerances for robots of ordinary scale; pass a smaller ``min_inertia`` for very light
+robots, or ``min_inertia=None`` to get a ``ModelError`` instead). Inertias that are not those
+of a physical body (principal moments violating the triangle inequality A + B >= C, which
+jaxdyn accepts and MuJoCo rejects) are a ``ModelError``; violations at round-off level
+(1e-12 relative) are set exactly onto the bound ``C = A + B``.
+
+``from_mujoco`` reads the compiled model (``body_*``, ``jnt_*``, ``dof_*``, ``qpos0``,
+``opt.gravity``), reproducing MuJoCo's kinematics exactly:
+
+* A body with no joint folds into its parent (a fixed joint). Bodies welded to the world
+  keep only their frames (their inertia never matters).
+* A body with several joints becomes a chain of jaxdyn bodies, one per joint, in MuJoCo's
+  order; all but the last are massless and named ``f"{body}/{joint}"``, the last one carries
+  the MuJoCo body's name, inertia and children.
+* A hinge or ball joint with an anchor (``jnt_pos != 0``) puts the jaxdyn joint frame at the
+  anchor: the jaxdyn body frame is then the MuJoCo body frame shifted by the anchor (same
+  orientation), and the MuJoCo body frame is kept as the frame ``f"{body}:body"``. The centre
+  of mass and child placements are shifted to match. Slide anchors do not matter.
+* A hinge or slide ``ref`` (``qpos0 != 0``) is folded into the placement, so ``q`` means
+  exactly MuJoCo's ``qpos``. Ball and free joints use ``qpos`` directly in MuJoCo too.
+* A free joint must be the only joint of a top-level body; its ``q`` is MuJoCo's ``qpos``
+  (position, quaternion wxyz) and its ``qd`` is jaxdyn's body twist (see
+  ``tests/reference.py`` for the map to MuJoCo's ``qvel``).
+* Hinges limited in MuJoCo become ``revolute`` joints with those limits, unlimited ones
+  ``revolute`` joints without limits (MuJoCo has no separate continuous joint).
+* ``dof_armature`` and ``dof_damping`` are kept per dof. A free joint's three translational
+  dofs must share one value (MuJoCo applies them along world axes, jaxdyn along body axes).
+* Sites become named frames.
+
+Not representable, so a ``ModelError`` naming the body or joint: a free joint sharing its
+body with other joints; a ball joint followed by a rotating joint in the same body (MuJoCo
+then expresses the ball's velocity in the final body frame, not the ball's child frame);
+tendons with armature (they add to the mass matrix); flexes. Dropped with a ``UserWarning``
+(they are not rigid-body-tree dynamics and do not change ``M``, the bias forces or inverse
+dynamics): equality constraints, tendons, joint springs (``stiffness``), friction loss,
+gravity compensation, mocap bodies (treated as fixed at their model pose). Contacts,
+actuators and sensors are ignored silently. ``mjDSBL_GRAVITY`` gives zero gravity.
+
+``mujoco`` is imported only when ``from_mujoco``/``load_mjcf`` run; ``to_mjcf`` needs nothing.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+import xml.etree.ElementTree as ET
+
+import numpy as np
+
+from ..builder import ModelBuilder, ModelError
+from ..model import BALL, CONTINUOUS, FREE, PRISMATIC, REVOLUTE, Model
+from ..spatial import matrix_to_quat
+
+#: Default lower bound for masses and principal inertias in ``to_mjcf`` (MuJoCo needs
+#: more than ``mjMINVAL`` = 1e-15; ten times that leaves room for MuJoCo's round-off).
+MIN_INERTIA = 1e-14
+
+_MJ_FREE, _MJ_BALL, _MJ_SLIDE, _MJ_HINGE = 0, 1, 2, 3
+_MJ_TYPE_NAMES = {_MJ_FREE: "free", _MJ_BALL: "ball", _MJ_SLIDE: "slide", _MJ_HINGE: "hinge"}
+
+
+# --------------------------------------------------------------------------------------------
+# small float64 helpers (NumPy)
+
+
+def _num(x) -> str:
+    return repr(float(x))
+
+
+def _vec(xs) -> str:
+    return " ".join(_num(x) for x in np.asarray(xs, dtype=float).ravel())
+
+
+def _quat_to_matrix(q) -> np.ndarray:
+    w, x, y, z = np.asarray(q, float) / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def _axis_angle(axis, angle) -> np.ndarray:
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * (K @ K)
+
+
+def _compose(X_ab, X_bc):
+    return X_ab[0] @ X_bc[0], X_ab[0] @ X_bc[1] + X_ab[1]
+
+
+_IDENTITY = (np.eye(3), np.zeros(3))
+
+
+def _is_identity(X, tol=0.0) -> bool:
+    return (np.abs(X[0] - np.eye(3)).max() <= tol) and (np.abs(X[1]).max() <= tol)
+
+
+# --------------------------------------------------------------------------------------------
+# Model -> MJCF
+
+
+def _principal_inertia(I, who: str):
+    """Principal moments (3,) and axes quaternion (4,) of a symmetric PSD inertia (3, 3)."""
+    I = 0.5 * (I + I.T)
+    w, V = np.linalg.eigh(I)
+    scale = max(float(np.abs(w).max()), 1e-300)
+    w = np.where(np.abs(w) <= 1e-12 * scale, np.maximum(w, 0.0), w)
+    if w.min() < 0:
+        raise ModelError(f"{who}: inertia is not positive semi-definite (principal moments "
+                         f"{w.tolist()})")
+    # eigh sorts ascending, so the one triangle inequality that can fail is w0 + w1 >= w2.
+    excess = w[2] - (w[0] + w[1])
+    if excess > 0:
+        if excess > 1e-12 * scale:
+            raise ModelError(
+                f"{who}: principal moments of inertia {w.tolist()} violate the triangle "
+                "inequality A + B >= C, which every rigid body satisfies and MuJoCo requires")
+        w[2] = w[0] + w[1]
+    if np.linalg.det(V) < 0:
+        V[:, 0] = -V[:, 0]
+    return w, matrix_to_quat(V)
+
+
+def to_mjcf(model: Model, *, name: str = "jaxdyn", min_inertia: float | None = MIN_INERTIA,
+            sites: bool = True) -> str:
+    """MJCF text of ``model``: the same tree, inertias, joints, armature, damping, limits and
+    gravity, so that MuJoCo and MJX compute the same dynamics (see the module notes).
+
+    Args:
+        model: a concrete (not traced) ``Model``; its numbers are written in float64.
+        name: the ``<mujoco model=...>`` name.
+        min_inertia: lower bound for masses and principal inertias that MuJoCo needs for
+            moving bodies (written as ``<compiler boundmass boundinertia>`` only if some body
+            is below it); ``None``: raise ``ModelError`` for such bodies instead.
+        sites: write every named frame that is not a body's own frame as a ``<site>``.
+    Returns:
+        The XML document as a string; load it with ``mujoco.MjModel.from_xml_string``.
+    Raises:
+        ModelError: a body's inertia cannot be written for MuJoCo, or a multi-dof joint has
+            different armature/damping on its dofs (MJCF has one value per joint).
+    """
+    def a(x):
+        return np.asarray(x, dtype=np.float64)
+
+    Rj, pj, axes = a(model.joint_rotation), a(model.joint_translation), a(model.joint_axis)
+    mass, com, inertia = a(model.mass), a(model.com), a(model.inertia)
+    armature, damping = a(model.armature), a(model.damping)
+    lower, upper, gravity = a(model.q_lower), a(model.q_upper), a(model.gravity)
+
+    root = ET.Element("mujoco", model=name)
+    compiler = ET.SubElement(root, "compiler", angle="radian", inertiafromgeom="false",
+                             autolimits="true")
+    ET.SubElement(root, "option", gravity=_vec(gravity))
+    world = ET.SubElement(root, "worldbody")
+    elements: list[ET.Element] = []
+    bounded: list[str] = []
+
+    for i in range(model.nbodies):
+        bname, jname, jt = model.body_names[i], model.joint_names[i], model.joint_types[i]
+        who = f"body {bname!r} (joint {jname!r})"
+        parent = world if model.parents[i] < 0 else elements[model.parents[i]]
+        attrs = {"name": bname}
+        if jt != FREE:
+            attrs["pos"] = _vec(pj[i])
+            attrs["quat"] = _vec(matrix_to_quat(Rj[i]))
+        body = ET.SubElement(parent, "body", attrs)
+        elements.append(body)
+
+        sv = model.v_slice(i)
+        arm, damp = armature[sv], damping[sv]
+        if np.ptp(arm) > 0 or np.ptp(damp) > 0:
+            raise ModelError(f"{who}: MJCF holds one armature and one damping per joint; "
+                             f"this {jt} joint has armature {arm.tolist()} and damping "
+                             f"{damp.tolist()} on its dofs")
+        jattrs = {"name": jname}
+        if jt in (REVOLUTE, CONTINUOUS, PRISMATIC):
+            jattrs["type"] = "slide" if jt == PRISMATIC else "hinge"
+            jattrs["axis"] = _vec(axes[i])
+            if jt != CONTINUOUS and np.isfinite(lower[i]) and np.isfinite(upper[i]):
+                jattrs["limited"] = "true"
+                jattrs["range"] = _vec([lower[i], upper[i]])
+            else:
+                jattrs["limited"] = "false"
+        elif jt == BALL:
+            jattrs["type"] = "ball"
+        elif jt == FREE:
+            jattrs["type"] = "free"
+        else:  # pragma: no cover - Model only holds JOINT_DIMS types
+            raise ModelError(f"{who}: joint type {jt!r} has no MuJoCo counterpart")
+        if arm[0] != 0:
+            jattrs["armature"] = _num(arm[0])
+        if damp[0] != 0:
+            jattrs["damping"] = _num(damp[0])
+        if jt == FREE and len(jattrs) == 2:
+            ET.SubElement(body, "freejoint", name=jname)
+        else:
+            ET.SubElement(body, "joint", jattrs)
+
+        moments, iquat = _principal_inertia(inertia[i], who)
+        if mass[i] < (min_inertia or 1e-15) or moments.min() < (min_inertia or 1e-15):
+            if min_inertia is None:
+                raise ModelError(
+                    f"{who}: mass {mass[i]!r} or a principal inertia {moments.tolist()} is "
+                    "below MuJoCo's mjMINVAL (1e-15); MuJoCo rejects such moving bodies "
+                    "(pass min_inertia to bound them)")
+            bounded.append(bname)
+        ET.SubElement(body, "inertial", pos=_vec(com[i]), mass=_num(mass[i]),
+                      quat=_vec(iquat), diaginertia=_vec(moments))
+
+    if bounded:
+        compiler.set("boundmass", _num(min_inertia))
+        compiler.set("boundinertia", _num(min_inertia))
+        root.insert(0, ET.Comment(
+            f" jaxdyn: MuJoCo needs moving bodies with mass and principal inertias above "
+            f"mjMINVAL; boundmass/boundinertia raise those of {', '.join(bounded)} "
+            f"(and only those) to {min_inertia!r} "))
+
+    if sites:
+        seen = set()
+        for k, fname in enumerate(model.frame_names):
+            b = model.frame_bodies[k]
+            R, p = a(model.frame_rotation[k]), a(model.frame_translation[k])
+            if b >= 0 and fname == model.body_names[b] and _is_identity((R, p)):
+                continue  # the body's own frame
+            if fname in seen:
+                continue  # MuJoCo site names must be unique; the first one wins
+            seen.add(fname)
+            parent = world if b < 0 else elements[b]
+            ET.SubElement(parent, "site", name=fname, pos=_vec(p), quat=_vec(matrix_to_quat(R)))
+
+    ET.indent(root)
+    return ET.tostring(root, encoding="unicode") + "\n"
+
+
+# --------------------------------------------------------------------------------------------
+# MjModel -> Model
+
+
+def load_mjcf(path, dtype=None) -> Model:
+    """Load an MJCF (or URDF) file with MuJoCo and convert it with ``from_mujoco``.
+
+    Raises:
+        ModelError: the file is missing or MuJoCo cannot compile it (names the path), or the
+            model holds something jaxdyn cannot represent.
+    """
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise ModelError(f"MJCF file not found: {path}")
+    import mujoco
+
+    try:
+        mj_model = mujoco.MjModel.from_xml_path(path)
+    except Exception as e:  # MuJoCo raises ValueError with its compiler message
+        raise ModelError(f"MuJoCo could not load {path}: {e}") from e
+    return from_mujoco(mj_model, dtype=dtype, source=path)
+
+
+def _name(mj_model, objtype, i: int, default: str) -> str:
+    import mujoco
+
+    n = mujoco.mj_id2name(mj_model, objtype, i)
+    return n if n else default
+
+
+def from_mujoco(mj_model, dtype=None, *, source: str | None = None) -> Model:
+    """A ``Model`` of a compiled ``mujoco.MjModel`` (see the module notes for the mapping).
+
+    Args:
+        mj_model: the compiled MuJoCo model.
+        dtype: float dtype of the result (default as ``ModelBuilder.build``).
+        source: a name for error messages (default: the MuJoCo model's name).
+    Returns:
+        The ``Model``; its joint names are MuJoCo's, and ``q`` means MuJoCo's ``qpos``.
+    Raises:
+        ModelError: naming the body or joint that cannot be represented.
+    """
+    import mujoco
+
+    m = mj_model
+    obj = mujoco.mjtObj
+    source = source or "an MjModel"
+    where = f" in {source}"
+
+    _check_unsupported(m, where)
+
+    gravity = np.array(m.opt.gravity, dtype=float)
+    if m.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_GRAVITY):
+        gravity = np.zeros(3)
+    builder = ModelBuilder(gravity=gravity, source=source)
+
+    # Per MuJoCo body: the builder body whose frame G it is rigidly attached to, and the
+    # residual transform X_G_F from that frame to the MuJoCo body frame F.
+    attach: list[str | None] = [None] * m.nbody
+    residual = [_IDENTITY] * m.nbody
+    dof_values: list[tuple[np.ndarray, np.ndarray]] = []  # (armature, damping) per joint
+    body_names = [_name(m, obj.mjOBJ_BODY, b, f"body{b}") for b in range(m.nbody)]
+
+    for b in range(1, m.nbody):
+        bname = body_names[b]
+        parent = int(m.body_parentid[b])
+        X_pb = (_quat_to_matrix(m.body_quat[b]), np.array(m.body_pos[b], float))
+        X_base = _compose(residual[parent], X_pb)  # F_0 (before joints) in the parent's G
+        com_F = np.array(m.body_ipos[b], float)
+        Ri = _quat_to_matrix(m.body_iquat[b])
+        I_F = Ri @ np.diag(np.array(m.body_inertia[b], float)) @ Ri.T
+        mass = float(m.body_mass[b])
+        parent_name = attach[parent]
+        jadr, jnum = int(m.body_jntadr[b]), int(m.body_jntnum[b])
+
+        if jnum == 0:
+            builder.add_body(bname, parent=parent_name, joint="fixed", joint_name=f"{bname}_weld",
+                             xyz=X_base[1], rotation=X_base[0], mass=mass, com=com_F,
+                             inertia=I_F)
+            attach[b], residual[b] = bname, _IDENTITY
+            continue
+
+        C = None  # residual of the previous joint in this body
+        rotated_after_ball = None
+        for k in range(jnum):
+            j = jadr + k
+            jtype = int(m.jnt_type[j])
+            jname = _name(m, obj.mjOBJ_JOINT, j, f"{bname}_joint{k}")
+            who = f"joint {jname!r} of body {bname!r}{where}"
+            axis = np.array(m.jnt_axis[j], float)
+            anchor = np.array(m.jnt_pos[j], float)
+            qadr, dadr = int(m.jnt_qposadr[j]), int(m.jnt_dofadr[j])
+            q0 = float(m.qpos0[qadr])
+            last = k == jnum - 1
+            if rotated_after_ball is not None and jtype in (_MJ_HINGE, _MJ_BALL):
+                raise ModelError(
+                    f"{who}: it follows ball joint {rotated_after_ball!r} in the same body; "
+                    "MuJoCo then expresses the ball's angular velocity in the final body "
+                    "frame, which a jaxdyn ball joint cannot represent (put the ball joint "
+                    "last, or in its own body)")
+
+            if jtype == _MJ_FREE:
+                if jnum != 1:
+                    raise ModelError(f"{who}: a free joint must be the only joint of its body")
+                if parent != 0:
+                    raise ModelError(f"{who}: a free joint must be on a top-level body")
+                jt, P, C_next = FREE, _IDENTITY, _IDENTITY
+                X_base = _IDENTITY  # MuJoCo ignores the body pose: qpos is the world pose
+                nv = 6
+            elif jtype == _MJ_BALL:
+                jt, P, C_next, nv = BALL, (np.eye(3), anchor), (np.eye(3), -anchor), 3
+                rotated_after_ball = jname
+            elif jtype == _MJ_HINGE:
+                jt, nv = REVOLUTE, 1
+                P = (_axis_angle(axis, -q0), anchor)
+                C_next = (np.eye(3), -anchor)
+            elif jtype == _MJ_SLIDE:
+                jt, nv = PRISMATIC, 1
+                P, C_next = (np.eye(3), -q0 * axis / np.linalg.norm(axis)), _IDENTITY
+            else:  # pragma: no cover - MuJoCo has no other joint types
+                raise ModelError(f"{who}: unknown MuJoCo joint type {jtype}")
+
+            placement = _compose(X_base if k == 0 else C, P)
+            lower, upper = -np.inf, np.inf
+            if jt in (REVOLUTE, PRISMATIC) and m.jnt_limited[j]:
+                lower, upper = (float(v) for v in m.jnt_range[j])
+            arm = np.array(m.dof_armature[dadr:dadr + nv], float)
+            damp = np.array(m.dof_damping[dadr:dadr + nv], float)
+            if jt == FREE:
+                if np.ptp(arm[:3]) > 0 or np.ptp(damp[:3]) > 0:
+                    raise ModelError(
+                        f"{who}: the free joint's translational dofs have different armature "
+                        f"{arm[:3].tolist()} or damping {damp[:3].tolist()}; MuJoCo applies "
+                        "them along world axes, jaxdyn along body axes, so they must be equal")
+                # MuJoCo's free dofs are [linear (world); angular (body)], jaxdyn's
+                # [angular; linear] (both body): uniform linear values carry over.
+                arm, damp = np.concatenate([arm[3:], arm[:3]]), np.concatenate([damp[3:],
+                                                                               damp[:3]])
+            dof_values.append((arm, damp))
+            name_k = bname if last else f"{bname}/{jname}"
+            inertial = {}
+            if last:
+                com = com_F + C_next[1]  # C_next is a pure translation
+                inertial = dict(mass=mass, com=com, inertia=I_F)
+            builder.add_body(name_k, parent=parent_name, joint=jt, joint_name=jname,
+                             axis=axis if jt in (REVOLUTE, PRISMATIC) else (0.0, 0.0, 1.0),
+                             xyz=placement[1], rotation=placement[0], lower=lower,
+                             upper=upper, **inertial)
+            parent_name, C = name_k, C_next
+
+        attach[b], residual[b] = bname, C
+        if not _is_identity(C):
+            builder.add_frame(f"{bname}:body", bname, xyz=C[1], rotation=C[0])
+
+    for s in range(m.nsite):
+        sb = int(m.site_bodyid[s])
+        X = _compose(residual[sb], (_quat_to_matrix(m.site_quat[s]),
+                                    np.array(m.site_pos[s], float)))
+        builder.add_frame(_name(m, obj.mjOBJ_SITE, s, f"site{s}"), attach[sb],
+                          xyz=X[1], rotation=X[0])
+
+    model = builder.build(dtype)
+    # Per-dof armature and damping, in jaxdyn's dof order (the builder keeps joint order).
+    assert len(dof_values) == model.nbodies
+    arm = np.concatenate([d[0] for d in dof_values])
+    damp = np.concatenate([d[1] for d in dof_values])
+    if arm.min() < 0 or damp.min() < 0:
+        raise ModelError(f"negative armature or damping{where}")
+    import jax.numpy as jnp
+
+    return model.replace(armature=jnp.asarray(arm, dtype=model.dtype),
+                         damping=jnp.asarray(damp, dtype=model.dtype))
+
+
+def _check_unsupported(m, where: str) -> None:
+    """Errors for what changes the tree's dynamics and cannot be represented; warnings for
+    what is dropped."""
+    import mujoco
+
+    def jname(j):
+        return _name(m, mujoco.mjtObj.mjOBJ_JOINT, j, f"joint{j}")
+
+    if getattr(m, "nflex", 0):
+        raise ModelError(f"flexes (deformable bodies) are not supported{where}")
+    if m.ntendon and np.any(np.asarray(getattr(m, "tendon_armature", np.zeros(0))) != 0):
+        t = int(np.flatnonzero(np.asarray(m.tendon_armature))[0])
+        tname = _name(m, mujoco.mjtObj.mjOBJ_TENDON, t, f"tendon{t}")
+        raise ModelError(f"tendon {tname!r} has armature, which adds to the mass matrix; "
+                         f"tendons are not supported{where}")
+    dropped = []
+    if m.neq:
+        dropped.append(f"{m.neq} equality constraint(s)")
+    if m.ntendon:
+        dropped.append(f"{m.ntendon} tendon(s)")
+    stiff = np.flatnonzero(np.asarray(m.jnt_stiffness))
+    if stiff.size:
+        dropped.append("joint springs (stiffness) on " + ", ".join(map(repr, map(jname, stiff))))
+    fl = np.flatnonzero(np.asarray(m.dof_frictionloss))
+    if fl.size:
+        joints = sorted({jname(int(m.dof_jntid[d])) for d in fl})
+        dropped.append("friction loss on " + ", ".join(map(repr, joints)))
+    if np.any(np.asarray(m.body_gravcomp) != 0):
+        dropped.append("gravity compensation")
+    mocap = [b for b in range(m.nbody) if m.body_mocapid[b] >= 0]
+    if mocap:
+        dropped.append("mocap bodies (kept fixed at their model pose): " + ", ".join(
+            repr(_name(m, mujoco.mjtObj.mjOBJ_BODY, b, f"body{b}")) for b in mocap))
+    if dropped:
+        warnings.warn(f"from_mujoco{where}: not rigid-body tree dynamics, dropped: "
+                      + "; ".join(dropped), UserWarning, stacklevel=3)
+
+
+__all__ = ["MIN_INERTIA", "from_mujoco", "load_mjcf", "to_mjcf"]

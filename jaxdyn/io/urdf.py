@@ -1,0 +1,324 @@
+"""URDF to ``Model``, through yourdfpy, without loading any mesh.
+
+    model = jaxdyn.io.urdf.load_urdf("panda.urdf")                       # fixed base
+    model = jaxdyn.io.urdf.load_urdf("solo12.urdf", floating_base=True)  # free root joint
+
+How a URDF becomes a Model:
+
+* The tree is walked depth-first from the unique root link; a link's children come in the
+  order their joints appear in the file. Each URDF joint becomes one ``ModelBuilder.add_body``
+  of its child link: placement = the joint's ``<origin>``, axis = ``<axis>`` (default
+  ``(1, 0, 0)``), limits of revolute/prismatic joints from ``<limit>`` (``lower``/``upper``
+  default to 0 as in the URDF spec), damping from ``<dynamics damping>``. ``<dynamics
+  friction>``, effort and velocity limits, calibration and safety controllers are ignored.
+* Inertia: mass from ``<mass>``, centre of mass = ``<inertial><origin xyz>``, rotational
+  inertia about it rotated into the link frame (``R I R^T``, ``R`` from ``<origin rpy>``).
+  A link without ``<inertial>`` is massless (URDF spec); a moving joint that moves only
+  massless links is an error (its mass matrix would be singular).
+* Fixed joints fold into the parent body (``ModelBuilder``); every link name stays a frame in
+  ``model.frame_names``.
+* The root link: with ``floating_base=False`` it is welded to the world (its own inertia then
+  never matters); with ``floating_base=True`` it gets a ``"free"`` joint named
+  ``"root_joint"`` (Pinocchio's name for ``JointModelFreeFlyer``).
+* Joint types: revolute, continuous, prismatic, fixed. ``planar`` and ``floating`` are not
+  supported. Mimic joints are not supported (error) unless ``ignore_mimic=True``, which treats
+  them as independent joints, as Pinocchio's URDF parser does by default. A mimic tag on a
+  fixed joint is ignored (nothing moves).
+
+yourdfpy recovers from malformed XML (it logs and returns a partial model) and fills missing
+inertia entries with 1.0, so the file is first parsed strictly with lxml and checked here:
+every error is a ``jaxdyn.ModelError`` naming the file and the link or joint.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+
+import numpy as np
+from lxml import etree
+
+from ..builder import ModelBuilder, ModelError
+from ..model import Model
+
+#: URDF joint type -> jaxdyn joint type.
+_JOINT_TYPES = {
+    "revolute": "revolute",
+    "continuous": "continuous",
+    "prismatic": "prismatic",
+    "fixed": "fixed",
+}
+_UNSUPPORTED = ("planar", "floating")
+_INERTIA_KEYS = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
+
+#: Name of the free joint added by ``floating_base=True`` (as in Pinocchio).
+ROOT_JOINT_NAME = "root_joint"
+
+
+def load_urdf(path, floating_base: bool = False, dtype=None, *,
+              ignore_mimic: bool = False) -> Model:
+    """Load a URDF file as a ``Model``; meshes are never read (they may be missing).
+
+    Args:
+        path: the ``.urdf`` file.
+        floating_base: give the root link a free joint ``"root_joint"`` (q: position and
+            quaternion wxyz; qd: body twist [angular; linear]) instead of welding it to the
+            world.
+        dtype: float dtype of the model's arrays (default: float64 if ``jax_enable_x64`` is
+            on, else float32).
+        ignore_mimic: treat ``<mimic>`` joints as independent joints instead of raising.
+    Returns:
+        the Model.
+    Raises:
+        FileNotFoundError: ``path`` is not a file.
+        jaxdyn.ModelError: the URDF is malformed or describes something jaxdyn cannot
+            represent (the message names the file and the link or joint).
+    """
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"URDF file not found: {path!r}")
+    with open(path, "rb") as f:
+        data = f.read()
+    return _load(data, path, floating_base, dtype, ignore_mimic)
+
+
+def load_urdf_string(xml, floating_base: bool = False, dtype=None, source: str = "<string>",
+                     *, ignore_mimic: bool = False) -> Model:
+    """``load_urdf`` of URDF text (``str`` or ``bytes``); ``source`` names it in errors."""
+    data = xml.encode("utf-8") if isinstance(xml, str) else bytes(xml)
+    return _load(data, source, floating_base, dtype, ignore_mimic)
+
+
+# ------------------------------------------------------------------------------------------
+
+
+def _load(data: bytes, source: str, floating_base: bool, dtype, ignore_mimic: bool) -> Model:
+    root = _parse_strict(data, source)
+    _Checker(source).robot(root)
+
+    import yourdfpy
+
+    try:
+        urdf = yourdfpy.URDF.load(
+            io.BytesIO(data), build_scene_graph=False, load_meshes=False,
+            build_collision_scene_graph=False, load_collision_meshes=False)
+    except Exception as e:  # the strict checks should have caught it; never pass it silently
+        raise ModelError(f"yourdfpy could not parse {source}: {type(e).__name__}: {e}") from e
+    robot = urdf.robot
+    return _build(robot, source, floating_base, dtype, ignore_mimic)
+
+
+def _parse_strict(data: bytes, source: str):
+    parser = etree.XMLParser(remove_blank_text=True, resolve_entities=False, no_network=True)
+    try:
+        root = etree.fromstring(data, parser=parser)
+    except etree.XMLSyntaxError as e:
+        raise ModelError(f"malformed XML in {source}: {e}") from e
+    if root is None:
+        raise ModelError(f"malformed XML in {source}: empty document")
+    if root.tag != "robot":
+        raise ModelError(f"the root element of {source} is <{root.tag}>, not <robot>: "
+                         "not a URDF (xacro files must be expanded first)")
+    return root
+
+
+class _Checker:
+    """Strict checks of the XML tree (what yourdfpy would let through or guess)."""
+
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, what: str, msg: str):
+        raise ModelError(f"{msg} ({what} in {self.source})")
+
+    def floats(self, elem, attr: str, n: int, what: str, required: bool = False):
+        text = elem.get(attr)
+        if text is None:
+            if required:
+                self.fail(what, f"<{elem.tag}> misses the attribute {attr!r}")
+            return None
+        try:
+            vals = [float(t) for t in text.split()]
+        except ValueError:
+            self.fail(what, f"<{elem.tag} {attr}={text!r}> is not a list of numbers")
+        if len(vals) != n:
+            self.fail(what, f"<{elem.tag} {attr}={text!r}> must hold {n} number(s), "
+                            f"got {len(vals)}")
+        return vals
+
+    def origin(self, parent, what: str):
+        o = parent.find("origin")
+        if o is not None:
+            for attr in ("xyz", "rpy"):
+                vals = self.floats(o, attr, 3, what)
+                if vals is not None and not all(math.isfinite(v) for v in vals):
+                    self.fail(what, f"<origin {attr}> holds a non-finite value: {vals}")
+
+    def robot(self, root):
+        if not root.get("name"):
+            raise ModelError(f"<robot> misses its 'name' in {self.source}")
+        links: set[str] = set()
+        for el in root.findall("link"):
+            name = el.get("name")
+            if not name:
+                self.fail(f"link number {len(links) + 1}", "a <link> misses its 'name'")
+            if name in links:
+                self.fail(f"link {name!r}", "duplicate link name")
+            links.add(name)
+            self.inertial(el, f"link {name!r}")
+        if not links:
+            raise ModelError(f"{self.source} has no <link>")
+        joints: set[str] = set()
+        for el in root.findall("joint"):
+            name = el.get("name")
+            if not name:
+                self.fail(f"joint number {len(joints) + 1}", "a <joint> misses its 'name'")
+            if name in joints:
+                self.fail(f"joint {name!r}", "duplicate joint name")
+            joints.add(name)
+            self.joint(el, f"joint {name!r}", links)
+
+    def inertial(self, link, what: str):
+        el = link.find("inertial")
+        if el is None:
+            return
+        self.origin(el, what)
+        mass = el.find("mass")
+        if mass is None:
+            self.fail(what, "<inertial> has no <mass>")
+        self.finite(mass, "value", what)
+        inertia = el.find("inertia")
+        if inertia is None:
+            self.fail(what, "<inertial> has no <inertia>")
+        for key in _INERTIA_KEYS:
+            self.finite(inertia, key, what)
+
+    def finite(self, elem, attr: str, what: str):
+        (v,) = self.floats(elem, attr, 1, what, required=True)
+        if not math.isfinite(v):
+            self.fail(what, f"<{elem.tag} {attr}={elem.get(attr)!r}> is not a finite number")
+
+    def joint(self, el, what: str, links: set[str]):
+        jtype = el.get("type")
+        if jtype is None:
+            self.fail(what, "<joint> misses its 'type'")
+        if jtype in _UNSUPPORTED:
+            self.fail(what, f"unsupported joint type {jtype!r}; supported: "
+                            f"{sorted(_JOINT_TYPES)}")
+        if jtype not in _JOINT_TYPES:
+            self.fail(what, f"unknown joint type {jtype!r}; URDF joint types are "
+                            f"{sorted(list(_JOINT_TYPES) + list(_UNSUPPORTED))}")
+        for tag in ("parent", "child"):
+            sub = el.find(tag)
+            if sub is None or not sub.get("link"):
+                self.fail(what, f"<joint> misses <{tag} link=...>")
+            if sub.get("link") not in links:
+                self.fail(what, f"the joint names an unknown {tag} link {sub.get('link')!r}")
+        self.origin(el, what)
+        axis = el.find("axis")
+        if axis is not None:
+            self.floats(axis, "xyz", 3, what)
+        limit = el.find("limit")
+        if jtype in ("revolute", "prismatic"):
+            if limit is None:
+                self.fail(what, f"a {jtype} joint needs a <limit> (URDF spec)")
+        if limit is not None:
+            for attr in ("lower", "upper"):
+                v = self.floats(limit, attr, 1, what)
+                if v is not None and math.isnan(v[0]):
+                    self.fail(what, f"<limit {attr}> is NaN")
+        dyn = el.find("dynamics")
+        if dyn is not None:
+            self.floats(dyn, "damping", 1, what)
+        mimic = el.find("mimic")
+        if mimic is not None and not mimic.get("joint"):
+            self.fail(what, "<mimic> misses its 'joint'")
+
+
+def _tree(robot, source: str):
+    """Root link name and ``children[link] = [joint, ...]`` in file order; checks that the
+    links form one tree."""
+    link_names = [link.name for link in robot.links]
+    children: dict[str, list] = {name: [] for name in link_names}
+    parent_joint: dict[str, str] = {}
+    for j in robot.joints:
+        if j.parent == j.child:
+            raise ModelError(f"joint {j.name!r} connects link {j.child!r} to itself "
+                             f"(closed loop) in {source}")
+        if j.child in parent_joint:
+            raise ModelError(
+                f"link {j.child!r} has two parent joints ({parent_joint[j.child]!r} and "
+                f"{j.name!r}): closed kinematic loops are not supported, a URDF must be a "
+                f"tree, in {source}")
+        parent_joint[j.child] = j.name
+        children[j.parent].append(j)
+    roots = [name for name in link_names if name not in parent_joint]
+    if not roots:
+        raise ModelError(f"no root link in {source}: every link is the child of a joint, so "
+                         "the joints form a closed loop")
+    if len(roots) > 1:
+        raise ModelError(f"several root links {roots} in {source}: a URDF must form a single "
+                         "tree (is a joint missing?)")
+    seen = set()
+    stack = [roots[0]]
+    while stack:
+        name = stack.pop()
+        seen.add(name)
+        stack.extend(j.child for j in children[name])
+    lost = [name for name in link_names if name not in seen]
+    if lost:
+        raise ModelError(f"links {lost} are not connected to the root link {roots[0]!r}: "
+                         f"their joints form a closed loop, in {source}")
+    return roots[0], children
+
+
+def _inertial(link):
+    """(mass, com (3,), inertia about the com in link axes (3, 3)) of a yourdfpy Link."""
+    inertial = link.inertial
+    if inertial is None:
+        return 0.0, np.zeros(3), np.zeros((3, 3))
+    T = np.eye(4) if inertial.origin is None else np.asarray(inertial.origin, float)
+    R, com = T[:3, :3], T[:3, 3]
+    I = np.asarray(inertial.inertia, float)
+    return float(inertial.mass), com, R @ I @ R.T
+
+
+def _build(robot, source: str, floating_base: bool, dtype, ignore_mimic: bool) -> Model:
+    root, children = _tree(robot, source)
+    links = {link.name: link for link in robot.links}
+    b = ModelBuilder(source=source)
+
+    def add(link_name, parent, joint, joint_name, **kw):
+        mass, com, inertia = _inertial(links[link_name])
+        b.add_body(link_name, parent=parent, joint=joint, joint_name=joint_name,
+                   mass=mass, com=com, inertia=inertia, **kw)
+
+    if floating_base:
+        add(root, None, "free", ROOT_JOINT_NAME)
+    else:
+        add(root, None, "fixed", f"{root}_world_weld")
+
+    # Depth first, children in file order: push them reversed so the first pops first.
+    stack = list(reversed(children[root]))
+    while stack:
+        j = stack.pop()
+        jtype = _JOINT_TYPES[j.type]
+        if j.mimic is not None and jtype != "fixed" and not ignore_mimic:
+            raise ModelError(
+                f"mimic joints are not supported: joint {j.name!r} mimics {j.mimic.joint!r} "
+                f"in {source} (pass ignore_mimic=True to treat it as an independent joint, "
+                "as Pinocchio's URDF parser does by default)")
+        T = np.eye(4) if j.origin is None else np.asarray(j.origin, float)
+        kw = {"xyz": T[:3, 3], "rotation": T[:3, :3]}
+        if jtype != "fixed":
+            kw["axis"] = np.asarray(j.axis if j.axis is not None else (1.0, 0.0, 0.0), float)
+            damping = j.dynamics.damping if j.dynamics is not None else None
+            kw["damping"] = 0.0 if damping is None else float(damping)
+        if jtype in ("revolute", "prismatic"):
+            lim = j.limit
+            kw["lower"] = 0.0 if lim.lower is None else float(lim.lower)
+            kw["upper"] = 0.0 if lim.upper is None else float(lim.upper)
+        add(j.child, j.parent, jtype, j.name, **kw)
+        stack.extend(reversed(children[j.child]))
+    return b.build(dtype)
