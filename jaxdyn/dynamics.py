@@ -22,6 +22,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
+import numpy as np
 
 from . import spatial, tree
 from .checks import check_external_forces, check_state
@@ -76,6 +77,7 @@ def _rnea(model: Model, q, qd, qdd, f_ext=None, gravity=None):
     return layout.unpad(_bmtv(S, f))
 
 
+@jax.jit
 def inverse_dynamics(model: Model, q, qd, qdd, f_ext=None):
     """Joint forces that produce ``qdd``: ``tau = M(q) qdd + h(q, qd) - J^T f_ext`` (RNEA).
 
@@ -91,6 +93,7 @@ def inverse_dynamics(model: Model, q, qd, qdd, f_ext=None):
     return _rnea(model, q, qd, qdd, f_ext) + model.armature * qdd
 
 
+@jax.jit
 def bias_forces(model: Model, q, qd, f_ext=None):
     """``h(q, qd) = c(q, qd) + g(q)`` (nv,) (minus ``J^T f_ext`` if given): MuJoCo's
     ``qfrc_bias``."""
@@ -98,6 +101,7 @@ def bias_forces(model: Model, q, qd, f_ext=None):
     return _rnea(model, q, qd, jnp.zeros_like(qd), check_external_forces(model, f_ext))
 
 
+@jax.jit
 def gravity_forces(model: Model, q):
     """``g(q)`` (nv,): the joint forces that hold the robot still against gravity."""
     q = check_state(model, q=q)
@@ -105,12 +109,14 @@ def gravity_forces(model: Model, q):
     return _rnea(model, q, zero, zero)
 
 
+@jax.jit
 def coriolis_forces(model: Model, q, qd):
     """``c(q, qd)`` (nv,): Coriolis and centripetal forces, quadratic in ``qd``."""
     q, qd = check_state(model, q=q, qd=qd)
     return _rnea(model, q, qd, jnp.zeros_like(qd), gravity=jnp.zeros_like(model.gravity))
 
 
+@jax.jit
 def joint_damping_forces(model: Model, qd):
     """Passive viscous joint forces ``-damping * qd`` (nv,) (MuJoCo's ``qfrc_passive``
     without springs)."""
@@ -118,6 +124,7 @@ def joint_damping_forces(model: Model, qd):
     return -model.damping * qd
 
 
+@jax.jit
 def mass_matrix(model: Model, q):
     """Joint-space mass matrix ``M(q)`` (nv, nv), symmetric positive definite, armature on
     the diagonal.
@@ -147,12 +154,14 @@ def mass_matrix(model: Model, q):
     Sw_d, F_d = flat(Sw), flat(F)
     M_full = Sw_d @ F_d.T
 
-    A_dof = A[layout.dof_body][:, layout.dof_body]  # d1's body is d2's or an ancestor
-    upper = jnp.where(A_dof, M_full, 0.0)
-    lower = jnp.where(A_dof.T & ~A_dof, M_full.T, 0.0)
-    return upper + lower + jnp.diag(model.armature).astype(dtype)
+    # Keep entries where d1's body is d2's or an ancestor, with d1 <= d2 (ancestors' dofs come
+    # first), then mirror, so that M is exactly symmetric.
+    keep = A[layout.dof_body][:, layout.dof_body] & np.triu(np.ones((model.nv, model.nv), bool))
+    upper = jnp.where(keep, M_full, 0.0)
+    return upper + jnp.triu(upper, 1).T + jnp.diag(model.armature).astype(dtype)
 
 
+@jax.jit
 def forward_dynamics(model: Model, q, qd, tau, f_ext=None):
     """Joint accelerations ``qdd = M^-1 (tau + J^T f_ext - h)`` by the articulated-body
     algorithm (ABA), O(nbodies).
@@ -222,6 +231,7 @@ def _inverse_spd(D):
     return jnp.linalg.inv(D)
 
 
+@jax.jit
 def forward_dynamics_cholesky(model: Model, q, qd, tau, f_ext=None):
     """``qdd`` (nv,) by forming ``M`` (CRBA) and ``h`` (RNEA) and a Cholesky solve, O(n^3).
 

@@ -160,6 +160,7 @@ def random_configuration(model: Model, key, position_range: float = 1.0):
     return jnp.concatenate(parts) if parts else jnp.zeros(0, model.dtype)
 
 
+@jax.jit
 def integrate_configuration(model: Model, q, qd, dt):
     """``q`` moved by the velocity ``qd`` for a time ``dt``, keeping quaternions unit.
 

@@ -12,7 +12,6 @@ from .checks import check_state
 from .joints import JointLayout, joint_transforms
 from .model import Model
 
-
 _layout = functools.lru_cache(maxsize=256)(JointLayout)
 
 
@@ -37,6 +36,7 @@ def world_transforms(model: Model, Xup):
                              (R, p), world)
 
 
+@jax.jit
 def forward_kinematics(model: Model, q):
     """Pose of every body in the world frame.
 
@@ -50,6 +50,7 @@ def forward_kinematics(model: Model, q):
     return world_transforms(model, parent_transforms(model, q))
 
 
+@jax.jit
 def frame_poses(model: Model, q):
     """Pose of every named frame (``model.frame_names``) in the world frame.
 
@@ -70,6 +71,7 @@ def joint_twists(model: Model, S, qd):
     return jnp.einsum("bij,bj->bi", S, joint_layout(model).pad(qd))
 
 
+@jax.jit
 def body_velocities(model: Model, q, qd):
     """Twist of every body in its own frame, [angular; linear], shape (nbodies, 6)."""
     from .joints import motion_subspaces

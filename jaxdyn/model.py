@@ -146,7 +146,8 @@ class Model:
         try:
             return self.frame_names.index(name)
         except ValueError:
-            raise KeyError(f"no frame named {name!r}; frames are {list(self.frame_names)}") from None
+            raise KeyError(
+                f"no frame named {name!r}; frames are {list(self.frame_names)}") from None
 
     def subtree(self, i: int) -> tuple[int, ...]:
         """Body ``i`` and all its descendants, in topological order."""

@@ -119,7 +119,11 @@ def _parse_strict(data: bytes, source: str):
         raise ModelError(f"malformed XML in {source}: empty document")
     if root.tag != "robot":
         raise ModelError(f"the root element of {source} is <{root.tag}>, not <robot>: "
-                         "not a URDF (xacro files must be expanded first)")
+                         "not a URDF")
+    for el in root.iter():
+        if isinstance(el.tag, str) and el.tag.startswith("{") and "xacro" in el.tag:
+            raise ModelError(f"{source} is a xacro file (it holds <xacro:"
+                             f"{etree.QName(el).localname}>): expand it with xacro first")
     return root
 
 

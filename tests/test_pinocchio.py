@@ -1,0 +1,129 @@
+"""jaxdyn against Pinocchio (float64, relative tolerance 1e-9) on example-robot-data URDFs.
+
+Both sides read the same file: jaxdyn through ``jaxdyn.io.urdf.load_urdf`` (yourdfpy),
+Pinocchio through its own URDF parser (``pin.buildModelFromUrdf``, no geometry). Compared at
+random states: inverse dynamics (rnea), mass matrix (crba), bias forces (nonLinearEffects),
+forward dynamics (aba) and the world poses of every link frame (framesForwardKinematics).
+A random armature is set on both sides so that its handling is compared too.
+
+Each robot's kernels are jitted once (one function returning everything, vmapped over the
+batch of states), so the file stays fast.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from reference import PinocchioMap, erd_path, pinocchio_reference
+
+import jaxdyn
+from jaxdyn.io.urdf import load_urdf
+
+pin = pytest.importorskip("pinocchio")
+
+RTOL = 1e-9
+NSTATES = 4
+QUANTITIES = ("inverse_dynamics", "mass_matrix", "bias_forces", "forward_dynamics")
+
+# (id, file under example-robot-data/robots, floating base). The Panda's second finger
+# mimics the first; Pinocchio's parser treats it as an independent joint by default and so
+# does ignore_mimic=True.
+ROBOTS = [
+    ("panda", "panda_description/urdf/panda.urdf", False),
+    ("ur5", "ur_description/urdf/ur5_robot.urdf", False),
+    ("kinova", "kinova_description/robots/kinova.urdf", False),
+    ("double_pendulum", "double_pendulum_description/urdf/double_pendulum.urdf", False),
+    ("solo12", "solo_description/robots/solo12.urdf", True),
+    ("talos_reduced", "talos_data/robots/talos_reduced.urdf", True),
+]
+
+
+def _all_quantities(model, q, qd, qdd, tau):
+    R, p = jaxdyn.frame_poses(model, q)
+    return {
+        "inverse_dynamics": jaxdyn.inverse_dynamics(model, q, qd, qdd),
+        "mass_matrix": jaxdyn.mass_matrix(model, q),
+        "bias_forces": jaxdyn.bias_forces(model, q, qd),
+        "forward_dynamics": jaxdyn.forward_dynamics(model, q, qd, tau),
+        "frame_rotation": R,
+        "frame_translation": p,
+    }
+
+
+# Run time is negligible here and XLA's optimisations only cost compile time (about half of
+# it, on the CPU): compile with them turned down. Other tests run the default pipeline.
+_FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
+_batched = jax.jit(jax.vmap(_all_quantities, in_axes=(None, 0, 0, 0, 0)),
+                   compiler_options=_FAST_COMPILE)
+
+
+@pytest.fixture(scope="module", params=ROBOTS, ids=[r[0] for r in ROBOTS])
+def robot(request):
+    """Both models of one robot, a batch of random states and jaxdyn's results on it."""
+    name, rel, floating = request.param
+    path = erd_path(rel)
+    model = load_urdf(path, floating_base=floating, dtype=np.float64, ignore_mimic=True)
+    if floating:
+        pin_model = pin.buildModelFromUrdf(path, pin.JointModelFreeFlyer())
+    else:
+        pin_model = pin.buildModelFromUrdf(path)
+
+    rng = np.random.default_rng(sum(map(ord, name)))
+    # A random armature on every 1-dof joint (none on the free joint): both sides get it.
+    armature = np.zeros(model.nv)
+    for i, jt in enumerate(model.joint_types):
+        if jt != "free":
+            armature[model.v_slice(i)] = rng.uniform(0.01, 0.1)
+    model = model.replace(armature=jnp.asarray(armature))
+    pm = PinocchioMap(model, pin_model)
+    pin_model.armature = pm.v(armature)  # Pinocchio's dof order and [linear; angular]
+
+    keys = jax.random.split(jax.random.PRNGKey(rng.integers(2**31)), NSTATES)
+    q = np.asarray(jax.vmap(lambda k: jaxdyn.random_configuration(model, k))(keys))
+    qd, qdd, tau = (rng.standard_normal((NSTATES, model.nv)) for _ in range(3))
+    ours = jax.tree_util.tree_map(np.asarray, _batched(model, q, qd, qdd, tau))
+    return {"name": name, "model": model, "pin_model": pin_model, "map": pm,
+            "states": (q, qd, qdd, tau), "ours": ours}
+
+
+def _rel_err(actual, expected):
+    scale = max(1.0, float(np.max(np.abs(expected))))
+    return float(np.max(np.abs(np.asarray(actual) - np.asarray(expected)))) / scale
+
+
+def test_dynamics_match_pinocchio(robot):
+    model, pin_model = robot["model"], robot["pin_model"]
+    q, qd, qdd, tau = robot["states"]
+    worst = dict.fromkeys(QUANTITIES, 0.0)
+    for k in range(NSTATES):
+        ref = pinocchio_reference(pin_model, model, q[k], qd[k], qdd[k], tau[k])
+        for what in QUANTITIES:
+            err = _rel_err(robot["ours"][what][k], ref[what])
+            worst[what] = max(worst[what], err)
+            assert err <= RTOL, (f"{robot['name']} {what} state {k}: relative error "
+                                 f"{err:.3e} > {RTOL:.0e}")
+    print(f"\n[pinocchio] {robot['name']:16s} nq={model.nq:3d} nv={model.nv:3d} "
+          + " ".join(f"{w}={e:.1e}" for w, e in worst.items()))
+
+
+def test_frame_poses_match_pinocchio(robot):
+    """oMf of every link frame (Pinocchio BODY frames) equals jaxdyn.frame_poses."""
+    model, pin_model, pm = robot["model"], robot["pin_model"], robot["map"]
+    q = robot["states"][0]
+    data = pin_model.createData()
+    names = [n for n in model.frame_names if pin_model.existFrame(n, pin.FrameType.BODY)]
+    assert len(names) == len(model.frame_names), (
+        f"frames missing in Pinocchio: {set(model.frame_names) - set(names)}")
+    worst = 0.0
+    for k in range(NSTATES):
+        pin.framesForwardKinematics(pin_model, data, pm.q(q[k]))
+        for name in names:
+            f = model.frame_index(name)
+            oMf = data.oMf[pin_model.getFrameId(name, pin.FrameType.BODY)]
+            err = max(_rel_err(robot["ours"]["frame_rotation"][k, f], oMf.rotation),
+                      _rel_err(robot["ours"]["frame_translation"][k, f], oMf.translation))
+            worst = max(worst, err)
+            assert err <= RTOL, f"{robot['name']} frame {name!r} state {k}: error {err:.3e}"
+    print(f"\n[pinocchio] {robot['name']:16s} {len(names)} frames, max error {worst:.1e}")
