@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import jax.numpy as jnp
-import numpy as np
 
 from .model import Model
 
@@ -52,22 +51,3 @@ def check_external_forces(model: Model, f_ext):
             f"in the body frame), got shape {tuple(f_ext.shape)}"
         )
     return f_ext
-
-
-def check_finite_model(model: Model):
-    """Raise ``ValueError`` naming the field and body if a concrete model holds NaN or inf
-    (limits excepted). Does nothing for traced models."""
-    for name in ("joint_rotation", "joint_translation", "joint_axis", "mass", "com", "inertia",
-                 "armature", "damping", "gravity"):
-        value = getattr(model, name)
-        try:
-            arr = np.asarray(value)
-        except Exception:  # a tracer: cannot check at trace time
-            return
-        bad = ~np.isfinite(arr)
-        if bad.any():
-            idx = np.argwhere(bad)[0]
-            where = ""
-            if name not in ("gravity", "armature", "damping") and idx.size:
-                where = f" (body {model.body_names[idx[0]]!r})"
-            raise ValueError(f"model.{name} holds a non-finite value{where}")

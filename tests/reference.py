@@ -205,7 +205,8 @@ class PinocchioMap:
 def pinocchio_reference(pin_model, model: jaxdyn.Model, q, qd, qdd, tau):
     """Pinocchio's ID (rnea), M (crba), bias (nle) and FD (aba) in jaxdyn's conventions.
 
-    ``pin_model`` must have jaxdyn's armature in ``pin_model.armature``.
+    ``pin_model.armature`` must hold jaxdyn's armature in Pinocchio's dof order:
+    ``pin_model.armature = PinocchioMap(model, pin_model).v(model.armature)``.
     """
     import pinocchio as pin
 
