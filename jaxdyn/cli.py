@@ -60,8 +60,10 @@ def _positive_int(text: str) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
+    script = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else ""
+    prog = "python -m jaxdyn" if script in ("", "__main__.py", "-c") else script
     p = argparse.ArgumentParser(
-        prog="python -m jaxdyn",
+        prog=prog,
         description="jaxdyn: differentiable, batched rigid-body dynamics in pure JAX.")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
@@ -86,6 +88,9 @@ def _parser() -> argparse.ArgumentParser:
     i.add_argument("path", metavar="PATH", help="a .urdf, .xml or .mjcf file")
     i.add_argument("--floating-base", action="store_true",
                    help="URDF only: give the root link a free joint (6 dofs, 7 coordinates)")
+    i.add_argument("--ignore-mimic", action="store_true",
+                   help="URDF only: read <mimic> joints as independent joints (as Pinocchio "
+                        "does) instead of refusing the file")
     i.set_defaults(run=_info)
     return p
 
@@ -94,11 +99,12 @@ def _parser() -> argparse.ArgumentParser:
 # demo
 
 
-def _progress(text: str, final: bool = False) -> None:
-    """One status line, redrawn in place on a terminal; only the final state otherwise."""
+def _progress(text: str, final: bool = False, start: bool = False) -> None:
+    """A status line, redrawn in place on a terminal; elsewhere (a pipe, a log file) only the
+    ``start`` and ``final`` states are printed, one line each."""
     if sys.stdout.isatty():
         print("\r" + text.ljust(78), end="\n" if final else "", flush=True)
-    elif final:
+    elif final or start:
         print(text, flush=True)
 
 
@@ -118,9 +124,10 @@ def _demo(args) -> int:
     n_chunks = math.ceil(n / chunk)
     n_pad = n_chunks * chunk  # every call has the same shape: one compile per kernel
     dev = jax.devices()[0]
+    where = (f"CPU ({os.cpu_count()} cores)" if dev.platform == "cpu"
+             else f"{dev.platform.upper()} ({dev.device_kind})")
     print(f"jaxdyn {jaxdyn.__version__} demo: Franka Panda (7 dof), {n} random states, "
-          f"{dtype.name}, on {dev.platform.upper()} ({dev.device_kind}, "
-          f"{os.cpu_count()} CPU cores)")
+          f"{dtype.name}, on {where}")
 
     # Random states: q uniform within the joint limits, qd, qdd, tau standard normal.
     kq, kv, ka, kt = jax.random.split(jax.random.PRNGKey(args.seed), 4)
@@ -141,7 +148,7 @@ def _demo(args) -> int:
           f"then run on {n_chunks} chunk(s).")
     for k, (name, f) in enumerate(kernels.items(), 1):
         tag = f"[{k}/{len(kernels)}] {name}"
-        _progress(f"{tag}: compiling ...")
+        _progress(f"{tag}: compiling ...", start=True)
         t0 = time.perf_counter()
         exe = jax.jit(jax.vmap(f, in_axes=(None, 0, 0, 0, 0))).lower(model, *chunks[0]).compile()
         t_compile = time.perf_counter() - t0
@@ -184,7 +191,7 @@ def _demo(args) -> int:
         table.append([name, str(n), f"{tc:.2f}", f"{tr:.4f}" if tr < 1 else f"{tr:.2f}",
                       f"{per:.2f}",
                       _fmt_err(errors["mjx"].get(name)), _fmt_err(errors["mujoco"].get(name))])
-    _print_table(header, table)
+    _print_table(header, table, align="lrrrrrr")
     print()
     print(f"run s: all {n_pad} states once compiled (after one untimed warm-up call); "
           "per state µs = run s / states.")
@@ -202,12 +209,13 @@ def _fmt_err(e) -> str:
     return "skipped" if e is None else f"{e:.1e}"
 
 
-def _print_table(header, rows) -> None:
+def _print_table(header, rows, align: str) -> None:
+    """A plain-text table; ``align`` holds "l" or "r" per column."""
     widths = [max(len(r[c]) for r in [header, *rows]) for c in range(len(header))]
 
     def line(cells):
-        return " | ".join(cell.ljust(w) if c == 0 else cell.rjust(w)
-                          for c, (cell, w) in enumerate(zip(cells, widths)))
+        return " | ".join(cell.ljust(w) if a == "l" else cell.rjust(w)
+                          for cell, w, a in zip(cells, widths, align)).rstrip()
 
     print(line(header))
     print("-+-".join("-" * w for w in widths))
@@ -297,8 +305,8 @@ def _mujoco_references(model, sample, with_mjx: bool, notes: list) -> dict:
 
     # Compiled for one state and called per state: on a CPU this compiles about 2x faster
     # than jit(vmap(...)) of MJX and runs as fast for a small sample.
-    _progress(f"MJX reference: compiling mjx.inverse + mjx.forward for one state "
-              f"(about 20-60 s on a CPU) ...")
+    _progress("MJX reference: compiling mjx.inverse + mjx.forward for one state "
+              "(about 20-60 s on a CPU) ...", start=True)
     t0 = time.perf_counter()
     sample32 = [jnp.asarray(x, dtype) for x in sample]
     exe = jax.jit(mjx_all).lower(*(x[0] for x in sample32)).compile()
@@ -332,7 +340,7 @@ _URDF_EXT = (".urdf",)
 _MJCF_EXT = (".xml", ".mjcf")
 
 
-def _load_model(path: str, floating_base: bool):
+def _load_model(path: str, floating_base: bool = False, ignore_mimic: bool = False):
     """Load ``path`` with the loader its extension names; every failure is a ``CliError``."""
     if not os.path.exists(path):
         raise CliError(f"no such file: {path}")
@@ -345,6 +353,8 @@ def _load_model(path: str, floating_base: bool):
     if floating_base and ext in _MJCF_EXT:
         raise CliError(f"{path}: --floating-base is for URDF files; an MJCF file declares "
                        "its own <freejoint>")
+    if ignore_mimic and ext in _MJCF_EXT:
+        raise CliError(f"{path}: --ignore-mimic is for URDF files")
     try:
         ET.parse(path)
     except ET.ParseError as e:
@@ -356,6 +366,8 @@ def _load_model(path: str, floating_base: bool):
         if ext in _URDF_EXT:
             from jaxdyn.io.urdf import load_urdf
 
+            if ignore_mimic:
+                return load_urdf(path, floating_base=floating_base, ignore_mimic=True)
             return load_urdf(path, floating_base=floating_base)
         from jaxdyn.io.mujoco import load_mjcf
 
@@ -365,10 +377,9 @@ def _load_model(path: str, floating_base: bool):
         raise CliError(f"cannot read {path}: {e} (is {need} installed? pip install {need})"
                        ) from None
     except Exception as e:  # the loaders raise ModelError / ValueError naming the problem
-        msg = str(e).strip() or type(e).__name__
-        if path not in msg:
-            msg = f"{path}: {msg}"
-        raise CliError(f"cannot load {msg}") from None
+        msg = "; ".join(line.strip() for line in str(e).splitlines() if line.strip())
+        msg = (msg or type(e).__name__).replace("pass ignore_mimic=True", "pass --ignore-mimic")
+        raise CliError(msg if path in msg else f"cannot load {path}: {msg}") from None
 
 
 def _limits(model, i: int) -> str:
@@ -380,13 +391,13 @@ def _limits(model, i: int) -> str:
     if not (np.isfinite(lo) or np.isfinite(hi)):
         return "none"
     unit = "m" if model.joint_types[i] == "prismatic" else "rad"
-    return f"[{lo:.4g}, {hi:.4g}] {unit}"
+    return f"[{lo:.6g}, {hi:.6g}] {unit}"
 
 
 def _info(args) -> int:
     import numpy as np
 
-    model = _load_model(args.path, args.floating_base)
+    model = _load_model(args.path, args.floating_base, args.ignore_mimic)
     kind = "URDF" if args.path.lower().endswith(_URDF_EXT) else "MJCF"
     base = "floating base" if model.has_floating_base else "fixed base"
     print(f"{args.path}: {kind}, {base}")
@@ -400,8 +411,8 @@ def _info(args) -> int:
     header = ["#", "name", "type", "parent body", "child body", "limits"]
     rows = []
     for i in range(model.nbodies):
-        parent = "world" if model.parents[i] < 0 else model.body_names[model.parents[i]]
+        parent = "(world)" if model.parents[i] < 0 else model.body_names[model.parents[i]]
         rows.append([str(i), model.joint_names[i], model.joint_types[i], parent,
                      model.body_names[i], _limits(model, i)])
-    _print_table(header, rows)
+    _print_table(header, rows, align="rlllll")
     return 0

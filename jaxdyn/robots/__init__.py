@@ -5,6 +5,7 @@
 * ``panda()``: a mesh-free Franka Emika Panda from its published parameters.
 """
 
+from .panda import panda
 from .simple import double_pendulum, planar_2r
 
-__all__ = ["planar_2r", "double_pendulum"]
+__all__ = ["planar_2r", "double_pendulum", "panda"]
