@@ -48,7 +48,7 @@ def mixed_tree(dtype=np.float64, floating_base=True):
     return b.build(dtype)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def get(name: str, dtype=np.float64):
     """A test robot by name."""
     if name == "planar_2r":
