@@ -23,6 +23,11 @@ from .joints import random_configuration
 from .kinematics import body_velocities
 from .kinematics import forward_kinematics
 from .kinematics import frame_poses
+from .io.mujoco import from_mujoco
+from .io.mujoco import load_mjcf
+from .io.mujoco import to_mjcf
+from .io.urdf import load_urdf
+from .io.urdf import load_urdf_string
 from .model import Model
 
 __version__ = "0.1.0"
@@ -39,15 +44,20 @@ __all__ = [
     "forward_dynamics",
     "forward_dynamics_cholesky",
     "forward_kinematics",
+    "from_mujoco",
     "frame_poses",
     "gravity_forces",
     "integrate_configuration",
     "inverse_dynamics",
     "joint_damping_forces",
+    "load_mjcf",
+    "load_urdf",
+    "load_urdf_string",
     "mass_matrix",
     "neutral_configuration",
     "random_configuration",
     "rnea",
     "robots",
     "spatial",
+    "to_mjcf",
 ]

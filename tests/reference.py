@@ -137,8 +137,10 @@ def mujoco_reference(mj_model, model: jaxdyn.Model, q, qd, qdd, tau):
     mujoco.mj_inverse(mj_model, d)
     tau_id = mm.force(q, d.qfrc_inverse)
     M = np.zeros((mm.nv, mm.nv))
-    mujoco.mj_fullM(mj_model, M, d.qM)
-    bias = mm.force(q, d.qfrc_bias)
+    mujoco.mj_fullM(mj_model, d, M)
+    # qfrc_bias is the bias at MuJoCo's qacc = 0; jaxdyn's h is at qdd = 0, which for a free
+    # joint is qacc = [R (w x v); 0].
+    bias = mm.force(q, d.qfrc_bias + M @ mm.qacc(q, qd, np.zeros(mm.nv)))
     d.qfrc_applied[:] = np.linalg.solve(mm.T(q).T, np.asarray(tau, float))
     mujoco.mj_forward(mj_model, d)
     fd = mm.qdd_from_qacc(q, qd, d.qacc)

@@ -8,7 +8,9 @@
 ``to_mjcf`` writes one nested ``<body>`` per jaxdyn body, placed at its joint placement
 (``pos``/``quat``), so the MuJoCo body frame IS the jaxdyn body frame; the joint sits at the
 body origin with jaxdyn's axis (revolute/continuous -> ``hinge``, prismatic -> ``slide``,
-ball -> ``ball``, free -> ``freejoint``), with ``armature`` and ``damping``; ``<inertial>``
+ball -> ``ball``, free -> ``freejoint``, or ``<joint type="free">`` when it has armature or
+damping), with ``armature`` and ``damping``, and ``range`` where both limits are finite (an
+MJCF range has two ends; a one-sided limit is not written); ``<inertial>``
 holds the centre of mass, the mass and the rotational inertia as principal moments
 (``diaginertia``) with their axes (``quat``), computed here in float64: MuJoCo's own
 eigen-solver for ``fullinertia`` loses about 1e-14 relative, this path about 1e-15. Named
@@ -52,14 +54,14 @@ jaxdyn accepts and MuJoCo rejects) are a ``ModelError``; violations at round-off
   dofs must share one value (MuJoCo applies them along world axes, jaxdyn along body axes).
 * Sites become named frames.
 
-Not representable, so a ``ModelError`` naming the body or joint: a free joint sharing its
-body with other joints; a ball joint followed by a rotating joint in the same body (MuJoCo
-then expresses the ball's velocity in the final body frame, not the ball's child frame);
-tendons with armature (they add to the mass matrix); flexes. Dropped with a ``UserWarning``
-(they are not rigid-body-tree dynamics and do not change ``M``, the bias forces or inverse
-dynamics): equality constraints, tendons, joint springs (``stiffness``), friction loss,
-gravity compensation, mocap bodies (treated as fixed at their model pose). Contacts,
-actuators and sensors are ignored silently. ``mjDSBL_GRAVITY`` gives zero gravity.
+Not representable, so a ``ModelError`` naming it: tendons with armature (they add to the
+mass matrix), flexes. (MuJoCo's compiler itself rejects a free joint below the top level or
+sharing its body, and a ball joint followed by a rotation in one body, whose velocity MuJoCo
+would express in the final body frame; ``from_mujoco`` checks these again.) Dropped with a
+``UserWarning`` (they are not rigid-body-tree dynamics and do not change ``M``, the bias
+forces or inverse dynamics): equality constraints, tendons, joint springs (``stiffness``),
+friction loss, gravity compensation, mocap bodies (treated as fixed at their model pose).
+Contacts, actuators and sensors are ignored silently. ``mjDSBL_GRAVITY`` gives zero gravity.
 
 ``mujoco`` is imported only when ``from_mujoco``/``load_mjcf`` run; ``to_mjcf`` needs nothing.
 """
@@ -186,6 +188,9 @@ def to_mjcf(model: Model, *, name: str = "jaxdyn", min_inertia: float | None = M
         bname, jname, jt = model.body_names[i], model.joint_names[i], model.joint_types[i]
         who = f"body {bname!r} (joint {jname!r})"
         parent = world if model.parents[i] < 0 else elements[model.parents[i]]
+        if jt == FREE and (model.parents[i] >= 0 or not _is_identity((Rj[i], pj[i]), 1e-12)):
+            raise ModelError(f"{who}: a free joint must hang from the world with an identity "
+                             "placement (MuJoCo's free joint ignores the body's pose)")
         attrs = {"name": bname}
         if jt != FREE:
             attrs["pos"] = _vec(pj[i])

@@ -3,9 +3,11 @@
 * ``planar_2r(m1, m2, L1, L2)``: the seed's planar 2R arm with point masses (section 1.1).
 * ``double_pendulum()``: two uniform rods swinging in the x-z plane.
 * ``panda()``: a mesh-free Franka Emika Panda from its published parameters.
+* ``random_tree(seed, nbodies)``: seeded random branching trees with mixed joint types.
 """
 
 from .panda import panda
+from .random_tree import random_tree
 from .simple import double_pendulum, planar_2r
 
-__all__ = ["planar_2r", "double_pendulum", "panda"]
+__all__ = ["planar_2r", "double_pendulum", "panda", "random_tree"]

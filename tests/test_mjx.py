@@ -1,0 +1,110 @@
+"""jaxdyn against MJX (MuJoCo's JAX port) on the same to_mjcf models, float32 and float64.
+
+MJX's references: ``mjx.inverse`` (``qfrc_inverse`` and ``qfrc_bias``), ``mjx.full_m`` of the
+mass matrix, and ``qacc`` of ``mjx.forward`` with constraints and passive forces disabled.
+MJX's conventions (free-joint velocities, dof order) are converted with
+``tests/reference.py``'s ``MujocoMap``, in NumPy, outside jit.
+
+MJX compiles slowly on the CPU (about 30 s for the 20-body tree), so each model gets ONE
+jitted MJX function returning all four quantities for a vmapped batch of states, compiled
+once per dtype with XLA's backend optimisation level 0 (a third faster to compile, same
+arithmetic up to round-off), and few models: the 2R arm, the double pendulum, the UR5 and
+one random tree that is both floating-base and 20 bodies deep. jaxdyn's side is one jitted
+function of its four kernels per model and dtype.
+
+float64: MJX runs in float64 when ``jax_enable_x64`` is on (as in these tests) and the
+MjModel is put with ``mjx.put_model``. float32: the MJX model is put and the function traced
+under ``jax.enable_x64(False)``, so MJX computes in genuine float32 (casting an x64 model's
+arrays is not enough: MJX makes float64 constants internally under x64).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import test_mujoco as tm
+from conftest import assert_close
+from reference import MujocoMap
+
+import jaxdyn
+
+mujoco = pytest.importorskip("mujoco")
+mjx = pytest.importorskip("mujoco.mjx")
+
+NSTATES = 4
+MODELS = ["planar_2r", "double_pendulum", "ur5", "tree20_floating_s2"]
+RTOL = {np.float64: 1e-9, np.float32: 1e-4}
+
+
+def _jaxdyn_quantities(model, q, qd, qdd, tau):
+    return {
+        "inverse_dynamics": jaxdyn.inverse_dynamics(model, q, qd, qdd),
+        "mass_matrix": jaxdyn.mass_matrix(model, q),
+        "bias_forces": jaxdyn.bias_forces(model, q, qd),
+        "forward_dynamics": jaxdyn.forward_dynamics(model, q, qd, tau),
+    }
+
+
+_jaxdyn_batched = jax.jit(jax.vmap(_jaxdyn_quantities, in_axes=(None, 0, 0, 0, 0)))
+
+
+def _mjx_quantities(mx, qpos, qvel, qacc, qfrc_applied):
+    """MJX's inverse dynamics, full mass matrix, bias forces and forward dynamics at one
+    state (MuJoCo's coordinates)."""
+    d = mjx.make_data(mx).replace(qpos=qpos, qvel=qvel, qacc=qacc)
+    di = mjx.inverse(mx, d)
+    df = mjx.forward(mx, d.replace(qfrc_applied=qfrc_applied))
+    return di.qfrc_inverse, mjx.full_m(mx, di), di.qfrc_bias, df.qacc
+
+
+_mjx_batched = jax.jit(jax.vmap(_mjx_quantities, in_axes=(None, 0, 0, 0, 0)),
+                       compiler_options={"xla_backend_optimization_level": 0})
+
+
+def _x64(dtype):
+    return jax.enable_x64(np.dtype(dtype) == np.float64)
+
+
+@pytest.fixture(scope="module", params=MODELS)
+def case(request):
+    model, _, mj_model, _ = tm._case(request.param)  # constraints and passive disabled
+    states = tm._random_states(model, 10, NSTATES)
+    return {"name": request.param, "model": model, "mj": mj_model, "states": states,
+            "map": MujocoMap(model, mj_model)}
+
+
+def test_jaxdyn_matches_mjx(case, dtype):
+    model, mj_model, mm = case["model"], case["mj"], case["map"]
+    states = tuple(np.asarray(x, dtype=dtype) for x in case["states"][:4])
+    ours = _jaxdyn_batched(model.astype(dtype), *states)
+    ours = {k: np.asarray(v, dtype=np.float64) for k, v in ours.items()}
+    q, qd, qdd, tau = (np.asarray(x, dtype=np.float64) for x in states)
+    n = len(q)
+    qpos = np.stack([mm.qpos(q[k]) for k in range(n)])
+    qvel = np.stack([mm.qvel(q[k], qd[k]) for k in range(n)])
+    qacc = np.stack([mm.qacc(q[k], qd[k], qdd[k]) for k in range(n)])
+    qfrc = np.stack([np.linalg.solve(mm.T(q[k]).T, tau[k]) for k in range(n)])
+    with _x64(dtype):
+        mx = mjx.put_model(mj_model)
+        args = (jnp.asarray(x, dtype=dtype) for x in (qpos, qvel, qacc, qfrc))
+        out = _mjx_batched(mx, *args)
+        assert all(o.dtype == np.dtype(dtype) for o in out), [o.dtype for o in out]
+    tau_id, M, bias, acc = (np.asarray(o, dtype=np.float64) for o in out)
+    worst = {}
+    for k in range(n):
+        ref = {
+            "inverse_dynamics": mm.force(q[k], tau_id[k]),
+            "mass_matrix": mm.matrix(q[k], M[k]),
+            # qfrc_bias is h at qacc = 0; jaxdyn's h is at qdd = 0 (qacc != 0 for free joints).
+            "bias_forces": mm.force(q[k], bias[k] + M[k] @ mm.qacc(q[k], qd[k],
+                                                                  np.zeros(model.nv))),
+            "forward_dynamics": mm.qdd_from_qacc(q[k], qd[k], acc[k]),
+        }
+        for what, expected in ref.items():
+            err = assert_close(ours[what][k], expected, dtype, rtol=RTOL[np.dtype(dtype).type],
+                               what=f"{case['name']} {what} state {k}")
+            worst[what] = max(worst.get(what, 0.0), err)
+    print(f"\n[mjx] {case['name']:20s} {np.dtype(dtype).name} nv={model.nv:3d} "
+          + " ".join(f"{w}={e:.1e}" for w, e in worst.items()))
