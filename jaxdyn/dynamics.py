@@ -31,6 +31,7 @@ from .kinematics import (
     _propagate_velocities,
     joint_layout,
     joint_twists,
+    motion_transforms,
     parent_transforms,
     world_transforms,
 )
@@ -53,27 +54,27 @@ def _gravity_acceleration(model: Model, gravity, dtype):
 
 def _rnea(model: Model, q, qd, qdd, f_ext=None, gravity=None):
     layout = joint_layout(model)
-    R, p = parent_transforms(model, q)
-    S = motion_subspaces(model, layout).astype(R.dtype)
+    X = motion_transforms(model, q)
+    S = motion_subspaces(model, layout).astype(X.dtype)
     vJ, aJ = joint_twists(model, S, qd), joint_twists(model, S, qdd)
 
     # Pass 1 (root to leaves): body twists v and accelerations a.
     def forward(x, parent):
-        X, vJ_i, aJ_i = x[:2], x[2], x[3]
+        X_i, vJ_i, aJ_i = x
         v_parent, a_parent = parent
-        v = spatial.motion_to_child(X, v_parent) + vJ_i
-        a = spatial.motion_to_child(X, a_parent) + aJ_i + spatial.cross_motion(v, vJ_i)
+        v = X_i @ v_parent + vJ_i
+        a = X_i @ a_parent + aJ_i + spatial.cross_motion(v, vJ_i)
         return v, a
 
-    a0 = _gravity_acceleration(model, gravity, R.dtype)
-    v, a = tree.forward_pass(model, forward, (R, p, vJ, aJ), (jnp.zeros_like(a0), a0))
+    a0 = _gravity_acceleration(model, gravity, X.dtype)
+    v, a = tree.forward_pass(model, forward, (X, vJ, aJ), (jnp.zeros_like(a0), a0))
 
     # Net wrench on each body (Newton-Euler), then pass 2 (leaves to root): accumulate.
-    I = body_inertias(model).astype(R.dtype)
+    I = body_inertias(model).astype(X.dtype)
     f = _bmv(I, a) + jax.vmap(spatial.cross_force)(v, _bmv(I, v))
     if f_ext is not None:
         f = f - f_ext
-    f = tree.backward_pass(model, lambda x, fi: spatial.force_to_parent(x, fi), (R, p), f)
+    f = tree.backward_pass(model, lambda X_i, f_i: X_i.T @ f_i, X, f)
     return layout.unpad(_bmtv(S, f))
 
 
@@ -175,14 +176,14 @@ def forward_dynamics(model: Model, q, qd, tau, f_ext=None):
     q, qd, tau = check_state(model, q=q, qd=qd, tau=tau)
     f_ext = check_external_forces(model, f_ext)
     layout = joint_layout(model)
-    R, p = parent_transforms(model, q)
-    dtype = R.dtype
+    X = motion_transforms(model, q)
+    dtype = X.dtype
     S = motion_subspaces(model, layout).astype(dtype)
     I = body_inertias(model).astype(dtype)
 
     # Pass 1 (root to leaves): twists v, velocity-product accelerations c, bias forces pA.
     vJ = joint_twists(model, S, qd)
-    v = _propagate_velocities(model, (R, p), vJ)
+    v = _propagate_velocities(model, X, vJ)
     c = jax.vmap(spatial.cross_motion)(v, vJ)
     pA = jax.vmap(spatial.cross_force)(v, _bmv(I, v))
     if f_ext is not None:
@@ -193,7 +194,7 @@ def forward_dynamics(model: Model, q, qd, tau, f_ext=None):
 
     def articulate(x, IA, pA_i):
         """U = IA S, D^-1, u = tau - S^T pA, and the wrench passed to the parent."""
-        S_i, c_i, tau_i, pivot_i = x[2], x[3], x[4], x[5]
+        _, S_i, c_i, tau_i, pivot_i = x
         U = IA @ S_i
         Dinv = _inverse_spd(S_i.T @ U + jnp.diag(pivot_i))
         u = tau_i - S_i.T @ pA_i
@@ -203,23 +204,23 @@ def forward_dynamics(model: Model, q, qd, tau, f_ext=None):
 
     def to_parent(x, IA_pA):
         *_, Ia, pa = articulate(x, *IA_pA)
-        X = x[:2]
-        return spatial.inertia_to_parent(X, Ia), spatial.force_to_parent(X, pa)
+        X_i = x[0]
+        return X_i.T @ Ia @ X_i, X_i.T @ pa
 
     # Pass 2 (leaves to root): articulated inertias IA and bias forces pA.
-    inputs = (R, p, S, c, tau_pad, pivot)
+    inputs = (X, S, c, tau_pad, pivot)
     IA, pA = tree.backward_pass(model, to_parent, inputs, (I, pA))
     U, Dinv, u, _, _ = jax.vmap(articulate)(inputs, IA, pA)
 
     # Pass 3 (root to leaves): accelerations.
     def accelerate(x, parent):
-        X, S_i, c_i, U_i, Dinv_i, u_i = x[:2], x[2], x[3], x[4], x[5], x[6]
-        a = spatial.motion_to_child(X, parent[0]) + c_i
+        X_i, S_i, c_i, U_i, Dinv_i, u_i = x
+        a = X_i @ parent[0] + c_i
         qdd_i = Dinv_i @ (u_i - U_i.T @ a)
         return a + S_i @ qdd_i, qdd_i
 
     a0 = _gravity_acceleration(model, None, dtype)
-    _, qdd = tree.forward_pass(model, accelerate, (R, p, S, c, U, Dinv, u),
+    _, qdd = tree.forward_pass(model, accelerate, (X, S, c, U, Dinv, u),
                                (a0, jnp.zeros(layout.width, dtype)))
     return layout.unpad(qdd)
 

@@ -28,6 +28,13 @@ def parent_transforms(model: Model, q):
     return R0 @ Rj, jnp.einsum("bij,bj->bi", R0, pj) + p0
 
 
+def motion_transforms(model: Model, q):
+    """The 6x6 motion transforms from each parent's frame to its body's frame at ``q``:
+    (nbodies, 6, 6) (``motion_to_child`` as a matrix; its transpose carries wrenches from
+    the body to the parent). The recursions use these: one matrix product per step."""
+    return jax.vmap(spatial.motion_transform_matrix)(parent_transforms(model, q))
+
+
 def world_transforms(model: Model, Xup):
     """``X_world_body`` of every body from the parent transforms ``Xup`` (root to leaves)."""
     R, p = Xup
@@ -77,14 +84,13 @@ def body_velocities(model: Model, q, qd):
     from .joints import motion_subspaces
 
     q, qd = check_state(model, q=q, qd=qd)
-    R, p = parent_transforms(model, q)
-    vJ = joint_twists(model, motion_subspaces(model, joint_layout(model)), qd)
-    return _propagate_velocities(model, (R, p), vJ)
+    X = motion_transforms(model, q)
+    vJ = joint_twists(model, motion_subspaces(model, joint_layout(model)).astype(X.dtype), qd)
+    return _propagate_velocities(model, X, vJ)
 
 
-def _propagate_velocities(model: Model, Xup, vJ):
-    """Root to leaves: ``v_i = X_i v_parent + vJ_i``."""
-    R, p = Xup
-    return tree.forward_pass(
-        model, lambda x, v_parent: spatial.motion_to_child(x[:2], v_parent) + x[2],
-        (R, p, vJ), jnp.zeros(6, vJ.dtype))
+def _propagate_velocities(model: Model, X, vJ):
+    """Root to leaves: ``v_i = X_i v_parent + vJ_i`` with X the (nbodies, 6, 6) motion
+    transforms."""
+    return tree.forward_pass(model, lambda x, v_parent: x[0] @ v_parent + x[1], (X, vJ),
+                             jnp.zeros(6, vJ.dtype))

@@ -26,6 +26,15 @@ import jax.numpy as jnp
 # --------------------------------------------------------------------------------------------
 # SO(3)
 
+_NEXT = (1, 2, 0)
+_PREV = (2, 0, 1)
+
+
+def cross(a, b):
+    """``a x b`` of 3-vectors (last axis). Written with two index permutations: fewer XLA
+    operations than ``jnp.cross`` (compile time is dominated by operation count)."""
+    return a[..., _NEXT] * b[..., _PREV] - a[..., _PREV] * b[..., _NEXT]
+
 
 def skew(w):
     """The matrix ``[w]x`` (3, 3) with ``[w]x @ u == cross(w, u)``."""
@@ -65,7 +74,7 @@ def quat_multiply(a, b):
     aw, av = a[0], a[1:]
     bw, bv = b[0], b[1:]
     w = aw * bw - jnp.dot(av, bv)
-    v = aw * bv + bw * av + jnp.cross(av, bv)
+    v = aw * bv + bw * av + cross(av, bv)
     return jnp.concatenate([w[None], v])
 
 
@@ -164,7 +173,7 @@ def motion_to_child(X_parent_child, m_parent):
     """A twist/motion (6,) in the parent frame re-expressed in the child frame."""
     R, p = X_parent_child
     w, v = m_parent[:3], m_parent[3:]
-    return jnp.concatenate([R.T @ w, R.T @ (v + jnp.cross(w, p))])
+    return jnp.concatenate([R.T @ w, R.T @ (v + cross(w, p))])
 
 
 def motion_to_parent(X_parent_child, m_child):
@@ -172,14 +181,14 @@ def motion_to_parent(X_parent_child, m_child):
     R, p = X_parent_child
     w = R @ m_child[:3]
     v = R @ m_child[3:]
-    return jnp.concatenate([w, v + jnp.cross(p, w)])
+    return jnp.concatenate([w, v + cross(p, w)])
 
 
 def force_to_parent(X_parent_child, f_child):
     """A wrench (6,) in the child frame re-expressed in the parent frame."""
     R, p = X_parent_child
     f = R @ f_child[3:]
-    n = R @ f_child[:3] + jnp.cross(p, f)
+    n = R @ f_child[:3] + cross(p, f)
     return jnp.concatenate([n, f])
 
 
@@ -187,7 +196,7 @@ def force_to_child(X_parent_child, f_parent):
     """A wrench (6,) in the parent frame re-expressed in the child frame."""
     R, p = X_parent_child
     n, f = f_parent[:3], f_parent[3:]
-    return jnp.concatenate([R.T @ (n - jnp.cross(p, f)), R.T @ f])
+    return jnp.concatenate([R.T @ (n - cross(p, f)), R.T @ f])
 
 
 def motion_transform_matrix(X_parent_child):
@@ -202,14 +211,14 @@ def cross_motion(v, m):
     """``v x m`` (6,) of two motion vectors: the derivative of ``m`` moving with twist ``v``."""
     w, vl = v[:3], v[3:]
     mw, mv = m[:3], m[3:]
-    return jnp.concatenate([jnp.cross(w, mw), jnp.cross(w, mv) + jnp.cross(vl, mw)])
+    return jnp.concatenate([cross(w, mw), cross(w, mv) + cross(vl, mw)])
 
 
 def cross_force(v, f):
     """``v x* f`` (6,) of a motion vector ``v`` and a wrench ``f``."""
     w, vl = v[:3], v[3:]
     n, fl = f[:3], f[3:]
-    return jnp.concatenate([jnp.cross(w, n) + jnp.cross(vl, fl), jnp.cross(w, fl)])
+    return jnp.concatenate([cross(w, n) + cross(vl, fl), cross(w, fl)])
 
 
 def cross_motion_matrix(v):

@@ -43,6 +43,11 @@ def _take(tree, i):
     return tree_map(lambda a: a[i], tree)
 
 
+def _read(tree, i):
+    """Entry ``i`` (a traced, non-negative index) of every leaf: a plain dynamic slice."""
+    return tree_map(lambda a: lax.dynamic_index_in_dim(a, i, 0, keepdims=False), tree)
+
+
 def forward_pass(model: Model, step: Callable[[Any, Any], Any], inputs: Any, root: Any,
                  strategy: str | None = None) -> Any:
     """Root-to-leaves: ``out[i] = step(inputs[i], out[parent(i)])``, the world's value being
@@ -70,8 +75,9 @@ def forward_pass(model: Model, step: Callable[[Any, Any], Any], inputs: Any, roo
 
     def body(buf, xs):
         i, parent, x = xs
-        value = step(x, _take(buf, parent))
-        buf = tree_map(lambda b, v: b.at[i].set(v.astype(b.dtype)), buf, value)
+        value = step(x, _read(buf, parent))
+        buf = tree_map(lambda b, v: lax.dynamic_update_index_in_dim(b, v.astype(b.dtype), i, 0),
+                       buf, value)
         return buf, None
 
     buffer, _ = lax.scan(body, buffer, (jnp.arange(nb), jnp.asarray(parents), inputs))
@@ -103,8 +109,12 @@ def backward_pass(model: Model, to_parent: Callable[[Any, Any], Any], inputs: An
 
     def body(buf, xs):
         i, parent, x = xs
-        c = to_parent(x, _take(buf, i))
-        buf = tree_map(lambda b, ci: b.at[parent].add(ci.astype(b.dtype)), buf, c)
+        c = to_parent(x, _read(buf, i))
+        buf = tree_map(
+            lambda b, ci: lax.dynamic_update_index_in_dim(
+                b, lax.dynamic_index_in_dim(b, parent, 0, keepdims=False) + ci.astype(b.dtype),
+                parent, 0),
+            buf, c)
         return buf, None
 
     order = np.arange(nb)[::-1]

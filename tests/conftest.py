@@ -1,9 +1,16 @@
 """Test set-up: float64 is enabled so that both dtype suites run in one process; models are
 built with an explicit dtype and every kernel then computes in that dtype."""
 
-import jax
-import numpy as np
-import pytest
+import os
+
+# Tests are compile-bound: XLA's backend optimisation level 0 halves compile time and does
+# not change what is computed. (test_cli runs the demo without it, at XLA's defaults.)
+FAST_COMPILE_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + FAST_COMPILE_FLAGS).strip()
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 

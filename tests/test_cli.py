@@ -69,9 +69,11 @@ def _run_info(capsys, *argv):
 
 
 def test_demo_small_batch_prints_the_table():
-    """The real entry point in a fresh process: JAX's default float32, no x64."""
+    """The real entry point in a fresh process: JAX's default float32, no x64, and XLA's
+    default optimisation (the other tests compile at level 0)."""
     env = dict(os.environ)
     env.pop("JAX_ENABLE_X64", None)
+    env.pop("XLA_FLAGS", None)
     proc = subprocess.run(
         [sys.executable, "-m", "jaxdyn", "demo", "--batch", "256", "--chunk", "100",
          "--no-mjx", "--seed", "3"],

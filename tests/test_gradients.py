@@ -11,7 +11,7 @@ from models import get, random_state
 
 import jaxdyn
 
-MODELS = ["planar_2r", "mixed_tree"]
+MODELS = ["mixed_tree"]  # every joint type, free base included
 
 
 def _state(name, seed=0):

@@ -11,10 +11,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import assert_close
-from models import NAMES, get, random_state
+from models import get, random_state
 
 import jaxdyn
 from jaxdyn import spatial
+
+# Every joint type (free, revolute, continuous, prismatic, ball, folded fixed) and the seed's
+# arm; fixed-base trees are covered by the other reference tests.
+MODELS = ("planar_2r", "mixed_tree")
 
 
 def kinetic_energy(model, q, qd):
@@ -86,7 +90,7 @@ def _both_sides(model, q, qd, qdd):
     }
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", MODELS)
 def test_newton_euler_equals_lagrangian(name, dtype):
     """RNEA == Euler-Lagrange torques, and CRBA's M == the Hessian of K in qd, on a batch of
     random states (one compile per model and dtype)."""
@@ -102,11 +106,10 @@ def test_newton_euler_equals_lagrangian(name, dtype):
                      what=f"{name} M vs d2K/dqd2")
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", ["planar_2r", "double_pendulum"])
 def test_gravity_is_gradient_of_potential_energy(name, dtype):
+    """g = dP/dq directly (no chart needed without quaternions)."""
     model = get(name, dtype)
-    if model.has_floating_base or "ball" in model.joint_types:
-        pytest.skip("covered by the Euler-Lagrange test (needs a chart for quaternions)")
     q = jnp.asarray(random_state(model, 4)[0], dtype)
     assert_close(jaxdyn.gravity_forces(model, q), jax.grad(potential_energy, argnums=1)(model, q),
                  dtype, what=f"{name} g vs dP/dq")

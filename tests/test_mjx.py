@@ -59,8 +59,7 @@ def _mjx_quantities(mx, qpos, qvel, qacc, qfrc_applied):
     return di.qfrc_inverse, mjx.full_m(mx, di), di.qfrc_bias, df.qacc
 
 
-_mjx_batched = jax.jit(jax.vmap(_mjx_quantities, in_axes=(None, 0, 0, 0, 0)),
-                       compiler_options={"xla_backend_optimization_level": 0})
+_mjx_batched = jax.jit(jax.vmap(_mjx_quantities, in_axes=(None, 0, 0, 0, 0)))
 
 
 def _x64(dtype):

@@ -52,11 +52,7 @@ def _all_quantities(model, q, qd, qdd, tau):
     }
 
 
-# Run time is negligible here and XLA's optimisations only cost compile time (about half of
-# it, on the CPU): compile with them turned down. Other tests run the default pipeline.
-_FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
-_batched = jax.jit(jax.vmap(_all_quantities, in_axes=(None, 0, 0, 0, 0)),
-                   compiler_options=_FAST_COMPILE)
+_batched = jax.jit(jax.vmap(_all_quantities, in_axes=(None, 0, 0, 0, 0)))
 
 
 @pytest.fixture(scope="module", params=ROBOTS, ids=[r[0] for r in ROBOTS])
