@@ -29,6 +29,16 @@ def erd_path(relative: str) -> str:
     return os.path.join(root, relative)
 
 
+def jaxdyn_quantities(model, q, qd, qdd, tau):
+    """jaxdyn's side of every reference comparison, keyed like ``mujoco_reference``."""
+    return {
+        "inverse_dynamics": jaxdyn.inverse_dynamics(model, q, qd, qdd),
+        "mass_matrix": jaxdyn.mass_matrix(model, q),
+        "bias_forces": jaxdyn.bias_forces(model, q, qd),
+        "forward_dynamics": jaxdyn.forward_dynamics(model, q, qd, tau),
+    }
+
+
 def quat_to_matrix(quat):
     w, x, y, z = np.asarray(quat, float) / np.linalg.norm(quat)
     return np.array([

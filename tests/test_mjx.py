@@ -26,9 +26,7 @@ import numpy as np
 import pytest
 import test_mujoco as tm
 from conftest import assert_close
-from reference import MujocoMap
-
-import jaxdyn
+from reference import MujocoMap, jaxdyn_quantities
 
 mujoco = pytest.importorskip("mujoco")
 mjx = pytest.importorskip("mujoco.mjx")
@@ -38,16 +36,7 @@ MODELS = ["planar_2r", "double_pendulum", "ur5", "tree20_floating_s2"]
 RTOL = {np.float64: 1e-9, np.float32: 1e-4}
 
 
-def _jaxdyn_quantities(model, q, qd, qdd, tau):
-    return {
-        "inverse_dynamics": jaxdyn.inverse_dynamics(model, q, qd, qdd),
-        "mass_matrix": jaxdyn.mass_matrix(model, q),
-        "bias_forces": jaxdyn.bias_forces(model, q, qd),
-        "forward_dynamics": jaxdyn.forward_dynamics(model, q, qd, tau),
-    }
-
-
-_jaxdyn_batched = jax.jit(jax.vmap(_jaxdyn_quantities, in_axes=(None, 0, 0, 0, 0)))
+_jaxdyn_batched = jax.jit(jax.vmap(jaxdyn_quantities, in_axes=(None, 0, 0, 0, 0)))
 
 
 def _mjx_quantities(mx, qpos, qvel, qacc, qfrc_applied):

@@ -27,7 +27,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import assert_close
-from reference import MujocoMap, disable_constraints_and_passive, erd_path, mujoco_reference
+from reference import (
+    MujocoMap,
+    disable_constraints_and_passive,
+    erd_path,
+    jaxdyn_quantities,
+    mujoco_reference,
+)
 
 import jaxdyn
 from jaxdyn.io.mujoco import MIN_INERTIA, from_mujoco, load_mjcf, to_mjcf
@@ -115,10 +121,7 @@ def _all_quantities(model, q, qd, qdd, tau, f_ext):
     R, p = jaxdyn.forward_kinematics(model, q)
     Rf, pf = jaxdyn.frame_poses(model, q)
     return {
-        "inverse_dynamics": jaxdyn.inverse_dynamics(model, q, qd, qdd),
-        "mass_matrix": jaxdyn.mass_matrix(model, q),
-        "bias_forces": jaxdyn.bias_forces(model, q, qd),
-        "forward_dynamics": jaxdyn.forward_dynamics(model, q, qd, tau),
+        **jaxdyn_quantities(model, q, qd, qdd, tau),
         "inverse_dynamics_ext": jaxdyn.inverse_dynamics(model, q, qd, qdd, f_ext),
         "forward_dynamics_ext": jaxdyn.forward_dynamics(model, q, qd, tau, f_ext),
         "body_rotation": R, "body_translation": p, "frame_rotation": Rf, "frame_translation": pf,

@@ -8,7 +8,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import assert_close
-from reference import disable_constraints_and_passive, erd_path, pinocchio_reference
+from reference import (
+    disable_constraints_and_passive,
+    erd_path,
+    jaxdyn_quantities,
+    pinocchio_reference,
+)
 
 import jaxdyn
 from jaxdyn.robots.panda import panda
@@ -150,12 +155,7 @@ def test_dynamics_match_pinocchio(with_hand):
 @jax.jit
 def _dynamics(model, q, qd, qdd, tau):
     # One compiled function for the four kernels (compiles much faster than four).
-    return {
-        "inverse_dynamics": jaxdyn.inverse_dynamics(model, q, qd, qdd),
-        "mass_matrix": jaxdyn.mass_matrix(model, q),
-        "bias_forces": jaxdyn.bias_forces(model, q, qd),
-        "forward_dynamics": jaxdyn.forward_dynamics(model, q, qd, tau),
-    }
+    return jaxdyn_quantities(model, q, qd, qdd, tau)
 
 
 def test_mass_matrix_symmetric_positive_definite(dtype):

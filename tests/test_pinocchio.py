@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from reference import PinocchioMap, erd_path, pinocchio_reference
+from reference import PinocchioMap, erd_path, jaxdyn_quantities, pinocchio_reference
 
 import jaxdyn
 from jaxdyn.io.urdf import load_urdf
@@ -43,10 +43,7 @@ ROBOTS = [
 def _all_quantities(model, q, qd, qdd, tau):
     R, p = jaxdyn.frame_poses(model, q)
     return {
-        "inverse_dynamics": jaxdyn.inverse_dynamics(model, q, qd, qdd),
-        "mass_matrix": jaxdyn.mass_matrix(model, q),
-        "bias_forces": jaxdyn.bias_forces(model, q, qd),
-        "forward_dynamics": jaxdyn.forward_dynamics(model, q, qd, tau),
+        **jaxdyn_quantities(model, q, qd, qdd, tau),
         "frame_rotation": R,
         "frame_translation": p,
     }
