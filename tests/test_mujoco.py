@@ -46,11 +46,18 @@ NSTATES = 3
 QUANTITIES = ("inverse_dynamics", "mass_matrix", "bias_forces", "forward_dynamics")
 ALL_1DOF_AND_BALL = ("revolute", "continuous", "prismatic", "ball")
 UR5 = "ur_description/urdf/ur5_robot.urdf"
+SOLO12 = "solo_description/robots/solo12.urdf"
 
 
 def _ur5():
     urdf = pytest.importorskip("jaxdyn.io.urdf")
     return urdf.load_urdf(erd_path(UR5), dtype=np.float64)
+
+
+def _solo12():
+    """A floating-base quadruped from example-robot-data."""
+    urdf = pytest.importorskip("jaxdyn.io.urdf")
+    return urdf.load_urdf(erd_path(SOLO12), floating_base=True, dtype=np.float64)
 
 
 MODELS = {
@@ -63,6 +70,8 @@ MODELS = {
     "tree24_fixed_s1": lambda: random_tree(1, 24, dtype=np.float64),
     "tree20_floating_s2": lambda: random_tree(2, 20, floating_base=True, dtype=np.float64),
     "ur5": _ur5,
+    "panda": lambda: jaxdyn.robots.panda(dtype=np.float64),
+    "solo12_floating": _solo12,
 }
 
 HAND_WRITTEN = """
