@@ -149,14 +149,6 @@ class Model:
             raise KeyError(
                 f"no frame named {name!r}; frames are {list(self.frame_names)}") from None
 
-    def subtree(self, i: int) -> tuple[int, ...]:
-        """Body ``i`` and all its descendants, in topological order."""
-        inside = {i}
-        for j in range(i + 1, self.nbodies):
-            if self.parents[j] in inside:
-                inside.add(j)
-        return tuple(sorted(inside))
-
     @property
     def dtype(self):
         return self.mass.dtype

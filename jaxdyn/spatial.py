@@ -56,15 +56,6 @@ def rotation_about_axis(axis, angle):
     return jnp.eye(3, dtype=K.dtype) + s * K + (1.0 - c) * (K @ K)
 
 
-def rpy_to_matrix(rpy):
-    """URDF roll-pitch-yaw (3,) to a rotation matrix: ``Rz(yaw) @ Ry(pitch) @ Rx(roll)``."""
-    r, p, y = rpy[0], rpy[1], rpy[2]
-    ex = jnp.array([1.0, 0.0, 0.0], dtype=jnp.result_type(rpy))
-    ey = jnp.array([0.0, 1.0, 0.0], dtype=ex.dtype)
-    ez = jnp.array([0.0, 0.0, 1.0], dtype=ex.dtype)
-    return rotation_about_axis(ez, y) @ rotation_about_axis(ey, p) @ rotation_about_axis(ex, r)
-
-
 # --------------------------------------------------------------------------------------------
 # Quaternions (w, x, y, z)
 
@@ -153,18 +144,6 @@ def compose(X_a_b, X_b_c):
     return R_ab @ R_bc, R_ab @ p_bc + p_ab
 
 
-def inverse(X_a_b):
-    """``X_b_a`` from ``X_a_b``."""
-    R, p = X_a_b
-    return R.T, -(R.T @ p)
-
-
-def transform_point(X_a_b, x_b):
-    """A point (3,) in ``b``-coordinates to ``a``-coordinates."""
-    R, p = X_a_b
-    return R @ x_b + p
-
-
 # --------------------------------------------------------------------------------------------
 # Spatial (6D) vectors, [angular; linear]
 
@@ -192,13 +171,6 @@ def force_to_parent(X_parent_child, f_child):
     return jnp.concatenate([n, f])
 
 
-def force_to_child(X_parent_child, f_parent):
-    """A wrench (6,) in the parent frame re-expressed in the child frame."""
-    R, p = X_parent_child
-    n, f = f_parent[:3], f_parent[3:]
-    return jnp.concatenate([R.T @ (n - cross(p, f)), R.T @ f])
-
-
 def motion_transform_matrix(X_parent_child):
     """The 6x6 matrix of ``motion_to_child``: parent coordinates to child coordinates."""
     R, p = X_parent_child
@@ -219,18 +191,6 @@ def cross_force(v, f):
     w, vl = v[:3], v[3:]
     n, fl = f[:3], f[3:]
     return jnp.concatenate([cross(w, n) + cross(vl, fl), cross(w, fl)])
-
-
-def cross_motion_matrix(v):
-    """The 6x6 matrix ``[v x]`` with ``[v x] @ m == cross_motion(v, m)``."""
-    W, Vl = skew(v[:3]), skew(v[3:])
-    zero = jnp.zeros_like(W)
-    return jnp.block([[W, zero], [Vl, W]])
-
-
-def cross_force_matrix(v):
-    """The 6x6 matrix ``[v x*] = -[v x]^T``."""
-    return -cross_motion_matrix(v).T
 
 
 def spatial_inertia(mass, com, inertia_com):

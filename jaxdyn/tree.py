@@ -133,13 +133,3 @@ def ancestor_mask(model: Model) -> np.ndarray:
             A[k, j] = True
             k = model.parents[k]
     return A
-
-
-def ancestors(model: Model, i: int) -> tuple[int, ...]:
-    """Body ``i``'s strict ancestors, nearest first (static, from the topology)."""
-    chain = []
-    j = model.parents[i]
-    while j >= 0:
-        chain.append(j)
-        j = model.parents[j]
-    return tuple(chain)
