@@ -15,6 +15,7 @@ Example::
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -64,11 +65,18 @@ class ModelBuilder:
     Args:
         gravity: (3,) gravitational acceleration in the world frame.
         source: a name for error messages (e.g. the file a loader reads).
+        invalid_inertia: what a body whose rotational inertia is not positive semi-definite
+            gets: ``"raise"`` (default, a ``ModelError``) or ``"warn"`` (a warning naming the
+            body; the inertia is kept as given, as Pinocchio does, so M may be indefinite).
     """
 
-    def __init__(self, gravity=(0.0, 0.0, -9.81), source: str | None = None):
+    def __init__(self, gravity=(0.0, 0.0, -9.81), source: str | None = None,
+                 invalid_inertia: str = "raise"):
+        if invalid_inertia not in ("raise", "warn"):
+            raise ValueError(f"invalid_inertia must be 'raise' or 'warn', got {invalid_inertia!r}")
         self.gravity = np.asarray(gravity, dtype=float)
         self.source = source
+        self.invalid_inertia = invalid_inertia
         self._bodies: list[_Body] = []
         self._index: dict[str, int] = {}
         self._frames: list[tuple[str, int, np.ndarray, np.ndarray]] = []
@@ -166,8 +174,10 @@ class ModelBuilder:
         I = 0.5 * (I + I.T)
         eig = np.linalg.eigvalsh(I)
         if eig.min() < -1e-9 * max(1.0, eig.max()):
-            self._fail(f"{who}: inertia is not positive semi-definite "
-                       f"(eigenvalues {eig.tolist()})")
+            msg = f"{who}: inertia is not positive semi-definite (eigenvalues {eig.tolist()})"
+            if self.invalid_inertia == "raise":
+                self._fail(msg + "; pass invalid_inertia='warn' to keep it as given")
+            warnings.warn(msg + self._where() + "; kept as given", stacklevel=2)
         for what, val in (("armature", armature), ("damping", damping)):
             if not np.isfinite(val) or val < 0:
                 self._fail(f"{who}: {what} must be finite and >= 0, got {val}")

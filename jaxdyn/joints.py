@@ -138,15 +138,19 @@ def neutral_configuration(model: Model):
 
 
 def random_configuration(model: Model, key, position_range: float = 1.0):
-    """A random ``q`` (nq,): 1-dof joints uniform within their limits (``[-pi, pi]`` where
-    unlimited), quaternions uniform on SO(3), free-joint positions uniform in
+    """A random ``q`` (nq,): 1-dof joints uniform within their limits intersected with
+    ``[-pi, pi]`` (revolute, continuous) or ``[-position_range, position_range]`` (prismatic;
+    the limits alone where the intersection is empty: URDFs often write "unlimited" as
+    +-1e16), quaternions uniform on SO(3), free-joint positions uniform in
     ``[-position_range, position_range]``."""
     keys = jax.random.split(key, max(model.nbodies, 1))
     parts = []
     for i, jt in enumerate(model.joint_types):
         if jt in (REVOLUTE, CONTINUOUS, PRISMATIC):
-            lo = jnp.where(jnp.isfinite(model.q_lower[i]), model.q_lower[i], -jnp.pi)
-            hi = jnp.where(jnp.isfinite(model.q_upper[i]), model.q_upper[i], jnp.pi)
+            r = position_range if jt == PRISMATIC else jnp.pi
+            lo, hi = model.q_lower[i], model.q_upper[i]
+            clo, chi = jnp.maximum(lo, -r), jnp.minimum(hi, r)
+            lo, hi = jnp.where(clo <= chi, clo, lo), jnp.where(clo <= chi, chi, hi)
             parts.append(jax.random.uniform(keys[i], (1,), model.dtype, lo, hi))
         else:
             k1, k2 = jax.random.split(keys[i])

@@ -33,3 +33,36 @@ def assert_close(actual, expected, dtype, rtol=None, what=""):
     err = float(np.max(np.abs(actual - expected))) / scale if expected.size else 0.0
     assert err <= rtol, f"{what}: relative error {err:.3e} > {rtol:.1e}"
     return err
+
+
+# --------------------------------------------------------------------------------------------
+# The corpus summary (test_corpus.py records one row per robot; works under pytest-xdist).
+
+_CORPUS_ROWS: list[dict] = []
+
+
+def pytest_runtest_logreport(report):
+    if report.when == "call":
+        _CORPUS_ROWS.extend(v for k, v in report.user_properties if k == "corpus_row")
+
+
+def pytest_terminal_summary(terminalreporter):
+    if not _CORPUS_ROWS:
+        return
+    import corpus
+
+    rows = sorted(_CORPUS_ROWS, key=lambda r: (r["file"], r["floating"]))
+    tr = terminalreporter
+    tr.section(f"example-robot-data corpus: {len(rows)} configurations vs Pinocchio")
+    tr.write_line(f"{'robot':34s} {'base':8s} {'nq':>4s} {'nv':>4s} {'bodies':>6s}  "
+                  "max rel. error vs Pinocchio: ID / M / FD")
+    for r in rows:
+        e = r["pinocchio"]
+        tr.write_line(f"{corpus.robot_name(r['file']):34s} "
+                      f"{'floating' if r['floating'] else 'fixed':8s} {r['nq']:4d} {r['nv']:4d} "
+                      f"{r['nbodies']:6d}  " + " / ".join(f"{e[w]:.1e}" for w in corpus.QUANTITIES))
+    measured = [r for r in rows if r["float32"]["inverse_dynamics"]]
+    if measured:
+        tr.write_line("float32 vs float64 relative error (states, median, p99, max):")
+        for what, (n, med, p99, mx) in corpus.float32_envelope(measured).items():
+            tr.write_line(f"  {what:18s} {n:5d}  {med:.1e}  {p99:.1e}  {mx:.1e}")

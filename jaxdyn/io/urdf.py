@@ -57,7 +57,7 @@ ROOT_JOINT_NAME = "root_joint"
 
 
 def load_urdf(path, floating_base: bool = False, dtype=None, *,
-              ignore_mimic: bool = False) -> Model:
+              ignore_mimic: bool = False, invalid_inertia: str = "raise") -> Model:
     """Load a URDF file as a ``Model``; meshes are never read (they may be missing).
 
     Args:
@@ -68,6 +68,8 @@ def load_urdf(path, floating_base: bool = False, dtype=None, *,
         dtype: float dtype of the model's arrays (default: float64 if ``jax_enable_x64`` is
             on, else float32).
         ignore_mimic: treat ``<mimic>`` joints as independent joints instead of raising.
+        invalid_inertia: ``"raise"`` (default) or ``"warn"``: what a link whose inertia is
+            not positive semi-definite gets (``"warn"`` keeps it, as Pinocchio does).
     Returns:
         the Model.
     Raises:
@@ -80,20 +82,21 @@ def load_urdf(path, floating_base: bool = False, dtype=None, *,
         raise FileNotFoundError(f"URDF file not found: {path!r}")
     with open(path, "rb") as f:
         data = f.read()
-    return _load(data, path, floating_base, dtype, ignore_mimic)
+    return _load(data, path, floating_base, dtype, ignore_mimic, invalid_inertia)
 
 
 def load_urdf_string(xml, floating_base: bool = False, dtype=None, source: str = "<string>",
-                     *, ignore_mimic: bool = False) -> Model:
+                     *, ignore_mimic: bool = False, invalid_inertia: str = "raise") -> Model:
     """``load_urdf`` of URDF text (``str`` or ``bytes``); ``source`` names it in errors."""
     data = xml.encode("utf-8") if isinstance(xml, str) else bytes(xml)
-    return _load(data, source, floating_base, dtype, ignore_mimic)
+    return _load(data, source, floating_base, dtype, ignore_mimic, invalid_inertia)
 
 
 # ------------------------------------------------------------------------------------------
 
 
-def _load(data: bytes, source: str, floating_base: bool, dtype, ignore_mimic: bool) -> Model:
+def _load(data: bytes, source: str, floating_base: bool, dtype, ignore_mimic: bool,
+          invalid_inertia: str) -> Model:
     root = _parse_strict(data, source)
     _Checker(source).robot(root)
 
@@ -106,7 +109,7 @@ def _load(data: bytes, source: str, floating_base: bool, dtype, ignore_mimic: bo
     except Exception as e:  # the strict checks should have caught it; never pass it silently
         raise ModelError(f"yourdfpy could not parse {source}: {type(e).__name__}: {e}") from e
     robot = urdf.robot
-    return _build(robot, source, floating_base, dtype, ignore_mimic)
+    return _build(robot, source, floating_base, dtype, ignore_mimic, invalid_inertia)
 
 
 def _parse_strict(data: bytes, source: str):
@@ -288,10 +291,11 @@ def _inertial(link):
     return float(inertial.mass), com, R @ I @ R.T
 
 
-def _build(robot, source: str, floating_base: bool, dtype, ignore_mimic: bool) -> Model:
+def _build(robot, source: str, floating_base: bool, dtype, ignore_mimic: bool,
+           invalid_inertia: str) -> Model:
     root, children = _tree(robot, source)
     links = {link.name: link for link in robot.links}
-    b = ModelBuilder(source=source)
+    b = ModelBuilder(source=source, invalid_inertia=invalid_inertia)
 
     def add(link_name, parent, joint, joint_name, **kw):
         mass, com, inertia = _inertial(links[link_name])
