@@ -6,6 +6,7 @@ Every kernel takes a ``Model`` and the arrays of ONE configuration, is ``jit``-,
 
 from . import robots, spatial
 from .builder import ModelBuilder, ModelError
+from .checks import checked
 from .dynamics import aba
 from .dynamics import bias_forces
 from .dynamics import coriolis_forces
@@ -39,6 +40,7 @@ __all__ = [
     "aba",
     "bias_forces",
     "body_velocities",
+    "checked",
     "coriolis_forces",
     "crba",
     "forward_dynamics",

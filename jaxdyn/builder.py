@@ -21,11 +21,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .model import FIXED, FREE, JOINT_DIMS, Model
+from .model import FIXED, FREE, JOINT_DIMS, Model, ModelError
 
-
-class ModelError(ValueError):
-    """A robot description that cannot become a valid Model (names the file/link/joint)."""
+__all__ = ["ModelBuilder", "ModelError", "rpy_matrix"]
 
 
 def rpy_matrix(rpy) -> np.ndarray:

@@ -1,10 +1,17 @@
-"""Trace-time argument checks: clear errors instead of XLA shape errors three calls deep."""
+"""Argument checks. At trace time (always): shapes and dtypes, with clear errors instead of XLA
+shape errors three calls deep. At run time (opt-in, ``checked``): values.
+"""
 
 from __future__ import annotations
 
-import jax.numpy as jnp
+import functools
+import inspect
 
-from .model import Model
+import jax
+import jax.numpy as jnp
+from jax.experimental import checkify
+
+from .model import BALL, FREE, Model
 
 
 def _check_vector(model: Model, name: str, x, size: int, what: str):
@@ -20,17 +27,17 @@ def _check_vector(model: Model, name: str, x, size: int, what: str):
             f"`{name}` must have shape ({size},) (the model's {what} = {size}), "
             f"got shape {tuple(x.shape)}.{batch_hint}"
         )
-    if not jnp.issubdtype(x.dtype, jnp.floating):
-        if jnp.issubdtype(x.dtype, jnp.integer) or x.dtype == bool:
-            x = x.astype(model.dtype)
-        else:
-            raise TypeError(f"`{name}` must be a real floating-point array, got dtype {x.dtype}")
-    return x
+    if x.dtype == bool or not (jnp.issubdtype(x.dtype, jnp.floating)
+                               or jnp.issubdtype(x.dtype, jnp.integer)):
+        raise TypeError(f"`{name}` must be a real floating-point array, got dtype {x.dtype}")
+    # The model's dtype decides the computation's (integers and other float widths are cast).
+    return x.astype(model.dtype)
 
 
 def check_state(model: Model, **arrays):
     """Check and return the given state arrays: ``q`` has nq entries, ``qd``/``qdd``/``tau``
-    nv. Integer inputs are cast to the model's dtype. Returns them in the order given."""
+    nv; real numbers (bool and complex raise ``TypeError``), cast to the model's dtype.
+    Returns them in the order given."""
     sizes = {"q": (model.nq, "nq"), "qd": (model.nv, "nv"), "qdd": (model.nv, "nv"),
              "tau": (model.nv, "nv")}
     out = []
@@ -51,3 +58,73 @@ def check_external_forces(model: Model, f_ext):
             f"in the body frame), got shape {tuple(f_ext.shape)}"
         )
     return f_ext
+
+
+# --------------------------------------------------------------------------------------------
+# Run-time value checks (opt-in)
+
+
+def checked(fn):
+    """``fn`` with run-time checks of the values it is given; raises where they are bad.
+
+    Checks, with ``jax.experimental.checkify`` (so they work under ``jit`` and ``vmap``): every
+    floating-point array argument is finite; every ``Model`` argument's data fields are finite
+    (limits may be +-inf) and its masses are >= 0; the quaternions of ``q`` arguments are not
+    zero. A violation raises ``checkify.JaxRuntimeError`` (a ``ValueError``) naming the
+    argument (or model field) and the first bad index. Costs one pass over the inputs.
+
+    Wrap the outermost function, e.g. ``checked(jax.vmap(jaxdyn.inverse_dynamics, ...))``:
+    the error is raised on the host after the call. Without it, a NaN input gives NaN outputs
+    (never a finite wrong answer).
+    """
+    signature = inspect.signature(fn)
+
+    def body(*args, **kwargs):
+        bound = signature.bind(*args, **kwargs)
+        model = next((v for v in bound.arguments.values() if isinstance(v, Model)), None)
+        for name, value in bound.arguments.items():
+            if isinstance(value, Model):
+                _check_model_values(name, value)
+            elif _is_float_array(value):
+                _check_finite(f"`{name}`", jnp.asarray(value))
+                if name == "q" and model is not None:
+                    _check_quaternions(model, jnp.asarray(value))
+        return fn(*args, **kwargs)
+
+    checked_body = jax.jit(checkify.checkify(body))
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        error, out = checked_body(*args, **kwargs)
+        error.throw()
+        return out
+
+    return wrapper
+
+
+def _is_float_array(x) -> bool:
+    return hasattr(x, "dtype") and hasattr(x, "shape") and jnp.issubdtype(x.dtype, jnp.floating)
+
+
+def _check_finite(what: str, x, allow_inf: bool = False):
+    flat = x.reshape(-1)
+    bad = jnp.isnan(flat) if allow_inf else ~jnp.isfinite(flat)
+    kind = "NaN" if allow_inf else "non-finite value"
+    checkify.check(~jnp.any(bad), f"{what} holds a {kind} (first at flat index {{i}})",
+                   i=jnp.argmax(bad))
+
+
+def _check_model_values(name: str, model: Model):
+    for field, x in vars(model).items():
+        if _is_float_array(x):
+            _check_finite(f"`{name}.{field}`", x, allow_inf=field in ("q_lower", "q_upper"))
+    checkify.check(jnp.all(model.mass >= 0), f"`{name}.mass` holds a negative mass "
+                   "(first at body {i})", i=jnp.argmax(model.mass.reshape(-1) < 0))
+
+
+def _check_quaternions(model: Model, q):
+    for i, jt in enumerate(model.joint_types):
+        if jt in (BALL, FREE):
+            quat = q[..., model.q_slice(i)][..., -4:]
+            checkify.check(jnp.all(jnp.sum(quat * quat, axis=-1) > 0),
+                           f"`q` holds a zero quaternion for joint {model.joint_names[i]!r}")

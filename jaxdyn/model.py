@@ -41,6 +41,10 @@ JOINT_DIMS = {
 }
 
 
+class ModelError(ValueError):
+    """A robot description that cannot become a valid Model (names the file/link/joint)."""
+
+
 def _static(**kw):
     return field(metadata={"static": True}, **kw)
 
@@ -156,8 +160,48 @@ class Model:
     # ---- numbers --------------------------------------------------------------------------
 
     def replace(self, **changes) -> Model:
-        """A copy with some fields replaced (``dataclasses.replace``)."""
+        """A copy with some fields replaced (``dataclasses.replace``).
+
+        Each new data field must end in the field's shape (leading batch axes are allowed,
+        for a batch of models). Concrete values (not tracers) are also checked: finite (limits
+        may be +-inf, not NaN), mass, armature and damping >= 0. A violation raises
+        ``ModelError`` naming the field and the body (or dof, or frame).
+        """
+        for name, value in changes.items():
+            if name in _DATA_SHAPES:
+                self._check_field(name, value)
         return dataclasses.replace(self, **changes)
+
+    def _check_field(self, name: str, value):
+        axis, trailing = _DATA_SHAPES[name]
+        n = {"body": self.nbodies, "dof": self.nv, "frame": len(self.frame_names), None: None}
+        expected = ((n[axis],) if axis else ()) + trailing
+        shape = tuple(np.shape(value))
+        if shape[len(shape) - len(expected):] != expected or len(shape) < len(expected):
+            raise ModelError(f"Model.{name} must have shape {expected} (or a batch of them), "
+                             f"got {shape}")
+        if isinstance(value, jax.core.Tracer):
+            return
+        a = np.asarray(value, dtype=float)
+        checks = [("NaN", np.isnan(a))] if name in ("q_lower", "q_upper") else [
+            ("non-finite value", ~np.isfinite(a))]
+        if name in ("mass", "armature", "damping"):
+            checks.append(("negative value", a < 0))
+        for what, bad in checks:
+            if not bad.any():
+                continue
+            index = np.argwhere(bad)[0]
+            where = ""
+            if axis:
+                i = int(index[a.ndim - len(expected)])
+                if axis == "dof":
+                    body = next(b for b in range(self.nbodies) if self.v_offsets[b] <= i
+                                and (b + 1 == self.nbodies or self.v_offsets[b + 1] > i))
+                    where = f" at dof {i} (joint {self.joint_names[body]!r})"
+                else:
+                    names = self.body_names if axis == "body" else self.frame_names
+                    where = f" at {axis} {names[i]!r}"
+            raise ModelError(f"Model.{name} holds a {what}{where}: {a[tuple(index)]}")
 
     def astype(self, dtype) -> Model:
         """A copy with every floating-point data field cast to ``dtype``.
@@ -176,6 +220,23 @@ class Model:
             f"joints={dict(zip(self.joint_names, self.joint_types))})"
         )
 
+
+#: Data field -> (leading axis: "body", "dof", "frame" or None, trailing shape).
+_DATA_SHAPES = {
+    "joint_rotation": ("body", (3, 3)),
+    "joint_translation": ("body", (3,)),
+    "joint_axis": ("body", (3,)),
+    "mass": ("body", ()),
+    "com": ("body", (3,)),
+    "inertia": ("body", (3, 3)),
+    "armature": ("dof", ()),
+    "damping": ("dof", ()),
+    "q_lower": ("body", ()),
+    "q_upper": ("body", ()),
+    "gravity": (None, (3,)),
+    "frame_rotation": ("frame", (3, 3)),
+    "frame_translation": ("frame", (3,)),
+}
 
 jax.tree_util.register_dataclass(
     Model,

@@ -180,6 +180,24 @@ def test_inertia_not_positive_semidefinite(write, bad):
     assert_error(write(text), jaxdyn.ModelError, "'l1'", "positive semi-definite")
 
 
+def test_invalid_inertia_warn_keeps_it(write):
+    text = robot(link("base"), link("l1", ixx=-0.5), joint("j1", "base", "l1"))
+    with pytest.warns(UserWarning, match=r"body 'l1' .*not positive semi-definite.*kept as given"):
+        model = load_urdf(write(text), invalid_inertia="warn", dtype=np.float64)
+    assert float(model.inertia[0, 0, 0]) == -0.5
+    with pytest.raises(ValueError, match="invalid_inertia must be 'raise' or 'warn'"):
+        load_urdf(write(text), invalid_inertia="clip")
+
+
+def test_zero_mass_link_moving_massive_children_is_fine(write):
+    """Massless links are legal URDF; only a joint that moves nothing with inertia is not."""
+    text = robot(link("base"), link("l1", mass=0.0, ixx=0, iyy=0, izz=0), link("l2"),
+                 joint("j1", "base", "l1"), joint("j2", "l1", "l2", axis="0 1 0"))
+    model = load_urdf(write(text), dtype=np.float64)
+    assert float(model.mass[0]) == 0.0
+    assert np.all(np.linalg.eigvalsh(jaxdyn.mass_matrix(model, np.array([0.3, 0.4]))) > 0)
+
+
 @pytest.mark.parametrize("where", ["ixx", "mass", "com"])
 def test_nan_inertial(write, where):
     kw = {"ixx": "nan"} if where == "ixx" else {"mass": "nan"} if where == "mass" else {
