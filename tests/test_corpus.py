@@ -26,7 +26,7 @@ pin = pytest.importorskip("pinocchio")
 RTOL = 1e-9
 #: float32 vs float64, largest relative error allowed per quantity in any corpus state: about
 #: 5x the largest seen (README, "float32 error envelope").
-FLOAT32_ENVELOPE = {"inverse_dynamics": 1e-4, "mass_matrix": 1e-5, "forward_dynamics": 1e-3}
+FLOAT32_ENVELOPE = {"inverse_dynamics": 5e-6, "mass_matrix": 5e-6, "forward_dynamics": 3e-5}
 
 FILES = corpus.corpus_files()
 CASES = [(rel, floating) for rel in FILES for floating in (False, True)]

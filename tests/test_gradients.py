@@ -60,22 +60,104 @@ def test_inverse_dynamics_is_linear_in_inertial_parameters():
     np.testing.assert_allclose(d2, 0.0, atol=1e-9)
 
 
-@pytest.mark.parametrize("name", MODELS)
-def test_derivatives_finite_at_neutral_configuration(name):
-    """q = 0 / identity quaternions / zero velocity: no NaN (sqrt and norm at 0 are classic
-    traps), and forward mode equals reverse mode."""
-    model = get(name, np.float64)
-    q = jaxdyn.neutral_configuration(model)
-    zero = jnp.zeros(model.nv)
-    for f, args in [
-        (lambda q, qd, qdd: jaxdyn.inverse_dynamics(model, q, qd, qdd), (q, zero, zero)),
-        (lambda q, qd, tau: jaxdyn.forward_dynamics(model, q, qd, tau), (q, zero, zero)),
-        (lambda q: jaxdyn.mass_matrix(model, q), (q,)),
-        (lambda q, qd, dt: jaxdyn.integrate_configuration(model, q, qd, dt), (q, zero, 0.1)),
-    ]:
-        argnums = tuple(range(len(args)))
-        fwd = jax.jit(jax.jacfwd(f, argnums=argnums))(*args)
-        rev = jax.jit(jax.jacrev(f, argnums=argnums))(*args)
-        for a, b in zip(fwd, rev):
-            assert np.all(np.isfinite(a)), "NaN/inf derivative at the neutral configuration"
-            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9)
+def _all_kernels(model, q, qd, a, f_ext, dt):
+    """Every public kernel's outputs, flattened into one vector (``a``: qdd for ID, tau for
+    FD)."""
+    outs = [
+        jaxdyn.inverse_dynamics(model, q, qd, a, f_ext),
+        jaxdyn.forward_dynamics(model, q, qd, a, f_ext),
+        jaxdyn.forward_dynamics_cholesky(model, q, qd, a, f_ext),
+        jaxdyn.mass_matrix(model, q),
+        jaxdyn.bias_forces(model, q, qd),
+        jaxdyn.gravity_forces(model, q),
+        jaxdyn.coriolis_forces(model, q, qd),
+        jaxdyn.joint_damping_forces(model, qd),
+        *jaxdyn.forward_kinematics(model, q),
+        *jaxdyn.frame_poses(model, q),
+        jaxdyn.body_velocities(model, q, qd),
+        jaxdyn.integrate_configuration(model, q, qd, dt),
+    ]
+    return jnp.concatenate([jnp.ravel(x) for x in outs])
+
+
+def _singular_states(model, rng):
+    """(name, q, qd) at the configurations where sqrt, norm, atan2 and divisions hide NaNs."""
+    def q_with(one_dof, quat):
+        parts = []
+        for i, jt in enumerate(model.joint_types):
+            if jt == "free":
+                parts.append(np.concatenate([[0.1, -0.2, 0.3], quat]))
+            elif jt == "ball":
+                parts.append(np.asarray(quat))
+            else:
+                parts.append([one_dof])
+        return np.concatenate(parts)
+
+    eps = 1e-7
+    near_minus_one = np.array([-1.0, eps, -eps, eps]) / np.linalg.norm([1, eps, eps, eps])
+    near_identity = np.array([1.0, 1e-9, 0.0, 0.0])
+    random_quat = rng.standard_normal(4)
+    random_quat /= np.linalg.norm(random_quat)
+    zero, moving = np.zeros(model.nv), rng.standard_normal(model.nv)
+    return [
+        ("zero_q_zero_velocity", q_with(0.0, [1, 0, 0, 0]), zero),
+        ("zero_q_moving", q_with(0.0, [1, 0, 0, 0]), moving),
+        ("angles_pi", q_with(np.pi, random_quat), moving),
+        ("quaternion_minus_one", q_with(0.0, [-1, 0, 0, 0]), zero),
+        ("quaternion_near_minus_one", q_with(0.3, near_minus_one), 1e-9 * moving),
+        ("quaternion_near_identity", q_with(-0.2, near_identity), zero),
+        ("tiny_velocity", q_with(0.5, random_quat), 1e-12 * moving),
+    ]
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64], ids=["float32", "float64"])
+def test_derivatives_finite_at_singular_configurations(dtype):
+    """d(every public kernel)/d(model, q, qd, qdd or tau, f_ext, dt) is finite, in forward and
+    reverse mode, at q = 0, joint angles of pi, quaternions -1, near -1 and near the
+    identity, and zero or tiny velocities.
+
+    Forward mode: a JVP along a dense random tangent of every input; reverse mode: a VJP of
+    a dense random cotangent. A NaN anywhere in the Jacobian reaches both (NaN times a nonzero
+    entry), and the two agree: <u, J t> == <J^T u, t>.
+    """
+    model = get("mixed_tree", dtype)
+    rng = np.random.default_rng(0)
+    cases = _singular_states(model, rng)
+    zero_a = np.zeros(model.nv)
+    f_ext = 0.1 * rng.standard_normal((model.nbodies, 6))
+
+    def tangent_like(x):
+        return jnp.asarray(rng.standard_normal(np.shape(x)), dtype)
+
+    def check(q, qd):
+        args = (model, jnp.asarray(q, dtype), jnp.asarray(qd, dtype), jnp.asarray(zero_a, dtype),
+                jnp.asarray(f_ext, dtype), jnp.asarray(0.01, dtype))
+        t = jax.tree_util.tree_map(tangent_like, args)
+        out, jt = _jvp(args, t)
+        u = tangent_like(out)
+        jtu = _vjp(args, u)
+        return jt, u, jtu, t
+
+    for name, q, qd in cases:
+        jt, u, jtu, t = check(q, qd)
+        assert np.all(np.isfinite(jt)), f"{name}: forward-mode derivative not finite"
+        for path, leaf in jax.tree_util.tree_leaves_with_path(jtu):
+            assert np.all(np.isfinite(leaf)), (
+                f"{name}: reverse-mode derivative w.r.t. argument{jax.tree_util.keystr(path)} "
+                "not finite")
+        lhs = float(jnp.vdot(u, jt))
+        rhs = float(sum(jnp.vdot(a, b) for a, b in zip(jax.tree_util.tree_leaves(jtu),
+                                                         jax.tree_util.tree_leaves(t))))
+        tol = 1e-9 if dtype == np.float64 else 1e-3
+        assert abs(lhs - rhs) <= tol * max(1.0, abs(lhs)), f"{name}: <u, J t> {lhs} != {rhs}"
+
+
+@jax.jit
+def _jvp(args, tangents):
+    return jax.jvp(_all_kernels, args, tangents)
+
+
+@jax.jit
+def _vjp(args, cotangent):
+    _, pullback = jax.vjp(_all_kernels, *args)
+    return pullback(cotangent)
