@@ -5,6 +5,7 @@ Every kernel takes a ``Model`` and the arrays of ONE configuration, is ``jit``-,
 """
 
 from . import robots, spatial
+from .batching import chunked, map_batched
 from .builder import ModelBuilder, ModelError
 from .checks import checked
 from .dynamics import aba
@@ -41,6 +42,7 @@ __all__ = [
     "bias_forces",
     "body_velocities",
     "checked",
+    "chunked",
     "coriolis_forces",
     "crba",
     "forward_dynamics",
@@ -55,6 +57,7 @@ __all__ = [
     "load_mjcf",
     "load_urdf",
     "load_urdf_string",
+    "map_batched",
     "mass_matrix",
     "neutral_configuration",
     "random_configuration",

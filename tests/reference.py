@@ -232,3 +232,42 @@ def pinocchio_reference(pin_model, model: jaxdyn.Model, q, qd, qdd, tau):
     fd = pm.from_v(pin.aba(pin_model, data, qp, vp, pm.v(tau)))
     return {"inverse_dynamics": tau_id, "mass_matrix": pm.matrix(M), "bias_forces": bias,
             "forward_dynamics": fd}
+
+
+def pinocchio_model_from(model: jaxdyn.Model):
+    """The same tree built through Pinocchio's own API (no file in between): one joint per
+    body (RevoluteUnaligned, RevoluteUnboundedUnaligned, PrismaticUnaligned, Spherical,
+    FreeFlyer), placements, inertias, gravity and armature."""
+    import pinocchio as pin
+
+    m = np.asarray
+    pm = pin.Model()
+    pm.gravity = pin.Motion(m(model.gravity, float), np.zeros(3))
+    joint_ids = []
+    for i, jt in enumerate(model.joint_types):
+        axis = m(model.joint_axis[i], float)
+        jmodel = {
+            "revolute": lambda: pin.JointModelRevoluteUnaligned(axis),
+            # Pinocchio's unbounded revolute joints exist about x, y and z only.
+            "continuous": lambda: _unbounded_revolute(pin, axis),
+            "prismatic": lambda: pin.JointModelPrismaticUnaligned(axis),
+            "ball": pin.JointModelSpherical,
+            "free": pin.JointModelFreeFlyer,
+        }[jt]()
+        parent = 0 if model.parents[i] < 0 else joint_ids[model.parents[i]]
+        placement = pin.SE3(m(model.joint_rotation[i], float), m(model.joint_translation[i],
+                                                                  float))
+        jid = pm.addJoint(parent, jmodel, placement, model.joint_names[i])
+        inertia = pin.Inertia(float(model.mass[i]), m(model.com[i], float),
+                              m(model.inertia[i], float))
+        pm.appendBodyToJoint(jid, inertia, pin.SE3.Identity())
+        joint_ids.append(jid)
+    pm.armature = PinocchioMap(model, pm).v(m(model.armature, float))
+    return pm
+
+
+def _unbounded_revolute(pin, axis):
+    for k, cls in enumerate((pin.JointModelRUBX, pin.JointModelRUBY, pin.JointModelRUBZ)):
+        if np.allclose(axis, np.eye(3)[k]):
+            return cls()
+    raise ValueError(f"Pinocchio has no unbounded revolute joint about {axis}: use x, y or z")
