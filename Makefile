@@ -25,8 +25,12 @@ demo: $(STAMP_CORE)
 lint: $(STAMP_TEST)
 	$(BIN)/ruff check jaxdyn tests
 
+# Two workers (the CI machine has 2 cores); each test module stays on one worker so that its
+# compiled kernels are shared (conftest.py), the corpus' robots spread over both.
+PYTEST_WORKERS ?= 2
+
 test: $(STAMP_TEST) lint
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadgroup
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

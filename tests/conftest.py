@@ -36,6 +36,19 @@ def assert_close(actual, expected, dtype, rtol=None, what=""):
 
 
 # --------------------------------------------------------------------------------------------
+# pytest-xdist (make test: -n 2 --dist loadgroup): keep each module on one worker (its
+# module-scoped fixtures and jit caches are compiled once), except the corpus, whose robots
+# are independent and spread over the workers.
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        module = item.module.__name__
+        if module != "test_corpus":
+            item.add_marker(pytest.mark.xdist_group(module))
+
+
+# --------------------------------------------------------------------------------------------
 # The corpus summary (test_corpus.py records one row per robot; works under pytest-xdist).
 
 _CORPUS_ROWS: list[dict] = []

@@ -236,15 +236,27 @@ def pinocchio_reference(pin_model, model: jaxdyn.Model, q, qd, qdd, tau):
 
 def pinocchio_model_from(model: jaxdyn.Model):
     """The same tree built through Pinocchio's own API (no file in between): one joint per
-    body (RevoluteUnaligned, RevoluteUnboundedUnaligned, PrismaticUnaligned, Spherical,
-    FreeFlyer), placements, inertias, gravity and armature."""
+    body (RevoluteUnaligned, RUBX/Y/Z, PrismaticUnaligned, Spherical, FreeFlyer), placements,
+    inertias, gravity and armature.
+
+    Joints are added depth-first: Pinocchio's algorithms assume every subtree's joints are
+    contiguous (jaxdyn takes any topological order; with another order Pinocchio's crba is
+    silently wrong)."""
     import pinocchio as pin
 
     m = np.asarray
     pm = pin.Model()
     pm.gravity = pin.Motion(m(model.gravity, float), np.zeros(3))
-    joint_ids = []
-    for i, jt in enumerate(model.joint_types):
+    children = {i: [j for j, p in enumerate(model.parents) if p == i] for i in
+                range(-1, model.nbodies)}
+    order, stack = [], list(reversed(children[-1]))
+    while stack:
+        i = stack.pop()
+        order.append(i)
+        stack.extend(reversed(children[i]))
+    joint_ids = {}
+    for i in order:
+        jt = model.joint_types[i]
         axis = m(model.joint_axis[i], float)
         jmodel = {
             "revolute": lambda: pin.JointModelRevoluteUnaligned(axis),
@@ -261,7 +273,7 @@ def pinocchio_model_from(model: jaxdyn.Model):
         inertia = pin.Inertia(float(model.mass[i]), m(model.com[i], float),
                               m(model.inertia[i], float))
         pm.appendBodyToJoint(jid, inertia, pin.SE3.Identity())
-        joint_ids.append(jid)
+        joint_ids[i] = jid
     pm.armature = PinocchioMap(model, pm).v(m(model.armature, float))
     return pm
 

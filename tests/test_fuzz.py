@@ -13,8 +13,8 @@ does not:
   gravity) and the state, compiled once. Checked: RNEA == Euler-Lagrange (autodiff of the
   Lagrangian, ``test_lagrangian``) and ID, M, FD against MJX.
 
-``derandomize=True``: CI runs the same examples every time (the database is off); run with
-``--hypothesis-seed=N`` and ``HYPOTHESIS_PROFILE=explore`` for new ones.
+``derandomize=True``: CI runs the same examples every time (the database is off);
+``HYPOTHESIS_PROFILE=explore`` draws 20 times as many new ones (about 10 minutes).
 """
 
 from __future__ import annotations
@@ -40,9 +40,12 @@ from jaxdyn.builder import rpy_matrix
 
 settings.register_profile("ci", derandomize=True, database=None, deadline=None,
                           suppress_health_check=[HealthCheck.too_slow])
-settings.register_profile("explore", deadline=None, max_examples=200,
+settings.register_profile("explore", deadline=None,
                           suppress_health_check=[HealthCheck.too_slow])
-settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+PROFILE = os.environ.get("HYPOTHESIS_PROFILE", "ci")
+settings.load_profile(PROFILE)
+#: Examples per test = base x this (each new topology is a compile of a few seconds).
+SCALE = 20 if PROFILE == "explore" else 1
 
 JOINTS = ("revolute", "continuous", "prismatic", "ball")
 finite = dict(allow_nan=False, allow_infinity=False)
@@ -125,7 +128,7 @@ def _kernels(model, q, qd, qdd, tau):
             "roundtrip": jaxdyn.forward_dynamics(model, q, qd, id_)}
 
 
-@settings(max_examples=10)
+@settings(max_examples=10 * SCALE)
 @given(data=st.data())
 def test_random_topologies(data):
     model = data.draw(trees())
@@ -173,7 +176,7 @@ _el_and_rnea = jax.jit(_both_sides)
 
 @pytest.mark.parametrize("name, parents, joint_types", TOPOLOGIES, ids=[t[0] for t in TOPOLOGIES])
 def test_random_parameters_euler_lagrange(name, parents, joint_types):
-    @settings(max_examples=25)
+    @settings(max_examples=25 * SCALE)
     @given(data=st.data())
     def check(data):
         model = data.draw(parameters(parents, joint_types))
@@ -192,7 +195,7 @@ def test_random_parameters_mjx(name, parents, joint_types):
 
     mjx_fn = jax.jit(_mjx_quantities)
 
-    @settings(max_examples=15)
+    @settings(max_examples=15 * SCALE)
     @given(data=st.data())
     def check(data):
         model = data.draw(parameters(parents, joint_types))

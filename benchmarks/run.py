@@ -1,0 +1,413 @@
+"""jaxdyn against Pinocchio and MJX: the same states, in one process, medians of repeats.
+
+    python -m benchmarks.run --help
+    python -m benchmarks.run                      # the CPU table (make bench)
+    python -m benchmarks.run --device gpu --batches 1,4096,65536,1048576 --peers mjx
+
+Every row: library, kernel, robot, dtype, batch, device, compile seconds (jaxdyn and MJX:
+``jit(f).lower(...).compile()``, apart from run time), median run seconds over ``--repeats``
+calls, microseconds per state and states per second.
+
+Kernels: inverse_dynamics, mass_matrix, forward_dynamics, bias_forces, and the derivatives
+d tau / d(q, qd, qdd) (``d_inverse_dynamics``) and d qdd / d(q, qd, tau)
+(``d_forward_dynamics``); derivatives in q are taken in the tangent space (through
+``integrate_configuration``), as Pinocchio's are.
+
+Peers: Pinocchio (CPU; ``rneaInParallel`` / ``abaInParallel`` on all cores; ``crba``,
+``nonLinearEffects``, ``computeRNEADerivatives``, ``computeABADerivatives`` looped in Python,
+one call per state) and MJX (``mjx.inverse``; ``qM`` of ``mjx.fwd_position`` as a dense
+``full_m``; ``mjx.forward`` with constraints disabled; ``qfrc_bias`` of ``mjx.fwd_velocity``).
+MJX runs at most ``--mjx-max-batch`` states on the CPU (it is slow there); its rows say which
+batch they ran.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxdyn
+
+ROOT = os.path.dirname(os.path.abspath(__file__))
+KERNELS = ("inverse_dynamics", "mass_matrix", "forward_dynamics", "bias_forces",
+           "d_inverse_dynamics", "d_forward_dynamics")
+
+#: name -> (example-robot-data file, floating base). The Panda's fingers (one mimics the
+#: other) are independent joints on every side (nv = 9), as Pinocchio's parser makes them.
+ROBOTS = {
+    "ur5": ("ur_description/urdf/ur5_robot.urdf", False),
+    "panda": ("panda_description/urdf/panda.urdf", False),
+    "solo12": ("solo_description/robots/solo12.urdf", True),
+    "talos": ("talos_data/robots/talos_reduced.urdf", True),
+}
+
+
+# ---- models and states -------------------------------------------------------------------
+
+
+def erd_path(rel: str) -> str:
+    import sysconfig
+
+    return os.path.join(sysconfig.get_paths()["purelib"], "cmeel.prefix", "share",
+                        "example-robot-data", "robots", rel)
+
+
+def load_robot(name: str) -> jaxdyn.Model:
+    rel, floating = ROBOTS[name]
+    return jaxdyn.load_urdf(erd_path(rel), floating_base=floating, dtype=np.float64,
+                            ignore_mimic=True)
+
+
+def random_states(model, n: int, seed: int = 0):
+    """(q, qd, qdd, tau), float64 NumPy, (n, nq) and (n, nv)."""
+    keys = jax.random.split(jax.random.PRNGKey(seed), n)
+    q = np.asarray(jax.jit(jax.vmap(lambda k: jaxdyn.random_configuration(model, k)))(keys))
+    rng = np.random.default_rng(seed)
+    return (q, *(rng.standard_normal((n, model.nv)) for _ in range(3)))
+
+
+# ---- jaxdyn ---------------------------------------------------------------------------------
+
+
+def _tangent(model, f):
+    """f(q, ...) as a function of a tangent perturbation dq (nv,) at q."""
+    return lambda q, dq, *rest: f(jaxdyn.integrate_configuration(model, q, dq, 1.0), *rest)
+
+
+def jaxdyn_kernel(model, kernel: str):
+    """(function of one state, the state arguments it takes) for ``kernel``."""
+    m = model
+    if kernel == "inverse_dynamics":
+        return lambda q, qd, qdd, tau: jaxdyn.inverse_dynamics(m, q, qd, qdd)
+    if kernel == "mass_matrix":
+        return lambda q, qd, qdd, tau: jaxdyn.mass_matrix(m, q)
+    if kernel == "forward_dynamics":
+        return lambda q, qd, qdd, tau: jaxdyn.forward_dynamics(m, q, qd, tau)
+    if kernel == "bias_forces":
+        return lambda q, qd, qdd, tau: jaxdyn.bias_forces(m, q, qd)
+    if kernel in ("d_inverse_dynamics", "d_forward_dynamics"):
+        f = jaxdyn.inverse_dynamics if kernel == "d_inverse_dynamics" else jaxdyn.forward_dynamics
+        g = _tangent(m, lambda q, qd, a: f(m, q, qd, a))
+
+        def derivatives(q, qd, qdd, tau):
+            a = qdd if kernel == "d_inverse_dynamics" else tau
+            zero = jnp.zeros(m.nv, qd.dtype)
+            return jax.jacfwd(g, argnums=(1, 2, 3))(q, zero, qd, a)
+
+        return derivatives
+    raise ValueError(f"unknown kernel {kernel!r}; kernels: {KERNELS}")
+
+
+def time_jax(fn, args, repeats: int):
+    """(compile seconds, median run seconds) of jit(fn)(*args)."""
+    t0 = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(compiled(*args))
+    runs = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        runs.append(time.perf_counter() - t0)
+    return compile_s, float(np.median(runs))
+
+
+def bench_jaxdyn(model, kernel, states, dtype, repeats):
+    fn = jax.vmap(jaxdyn_kernel(model.astype(dtype), kernel))
+    args = [jax.device_put(jnp.asarray(x, dtype)) for x in states]
+    return time_jax(fn, args, repeats)
+
+
+# ---- Pinocchio ------------------------------------------------------------------------------
+
+
+class PinocchioBench:
+    """Pinocchio's model of the same robot, states converted once (outside the timing)."""
+
+    def __init__(self, name: str, model: jaxdyn.Model, states, threads: int):
+        import pinocchio as pin
+
+        sys.path.insert(0, os.path.join(ROOT, os.pardir, "tests"))
+        from reference import PinocchioMap
+
+        self.pin = pin
+        rel, floating = ROBOTS[name]
+        path = erd_path(rel)
+        self.model = (pin.buildModelFromUrdf(path, pin.JointModelFreeFlyer()) if floating
+                      else pin.buildModelFromUrdf(path))
+        pm = PinocchioMap(model, self.model)
+        q, qd, qdd, tau = states
+        self.q = np.asfortranarray(np.stack([pm.q(x) for x in q], axis=1))
+        self.v, self.a, self.tau = (np.asfortranarray(np.stack([pm.v(x) for x in X], axis=1))
+                                    for X in (qd, qdd, tau))
+        self.threads = threads
+        self.pool = pin.ModelPool(self.model, threads)
+        self.data = self.model.createData()
+
+    def run(self, kernel: str):
+        pin, m, d = self.pin, self.model, self.data
+        q, v, a, tau = self.q, self.v, self.a, self.tau
+        n = q.shape[1]
+        if kernel == "inverse_dynamics":
+            return lambda: pin.rneaInParallel(self.threads, self.pool, q, v, a)
+        if kernel == "forward_dynamics":
+            return lambda: pin.abaInParallel(self.threads, self.pool, q, v, tau)
+        per_state = {
+            "mass_matrix": lambda k: pin.crba(m, d, q[:, k]),
+            "bias_forces": lambda k: pin.nonLinearEffects(m, d, q[:, k], v[:, k]),
+            "d_inverse_dynamics": lambda k: pin.computeRNEADerivatives(
+                m, d, q[:, k], v[:, k], a[:, k]),
+            "d_forward_dynamics": lambda k: pin.computeABADerivatives(
+                m, d, q[:, k], v[:, k], tau[:, k]),
+        }[kernel]
+
+        def loop():
+            for k in range(n):
+                per_state(k)
+
+        return loop
+
+
+def time_python(fn, repeats: int) -> float:
+    fn()
+    runs = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        runs.append(time.perf_counter() - t0)
+    return float(np.median(runs))
+
+
+# ---- MJX ------------------------------------------------------------------------------------
+
+
+def mjx_setup(model, states, dtype):
+    """(mjx model, batched MJX data args) of ``to_mjcf(model)`` with constraints disabled."""
+    import mujoco
+    from mujoco import mjx
+
+    sys.path.insert(0, os.path.join(ROOT, os.pardir, "tests"))
+    from reference import MujocoMap, disable_constraints_and_passive
+
+    mj = disable_constraints_and_passive(mujoco.MjModel.from_xml_string(jaxdyn.to_mjcf(model)))
+    mm = MujocoMap(model, mj)
+    q, qd, qdd, tau = states
+    qpos = np.stack([mm.qpos(x) for x in q])
+    qvel = np.stack([mm.qvel(x, y) for x, y in zip(q, qd)])
+    qacc = np.stack([mm.qacc(x, y, z) for x, y, z in zip(q, qd, qdd)])
+    qfrc = np.stack([np.linalg.solve(mm.T(x).T, t) for x, t in zip(q, tau)])
+    with jax.enable_x64(np.dtype(dtype) == np.float64):
+        mx = mjx.put_model(mj)
+    return mjx, mx, [jnp.asarray(x, dtype) for x in (qpos, qvel, qacc, qfrc)]
+
+
+def mjx_kernel(mjx, mx, kernel: str):
+    def data(qpos, qvel, qacc, qfrc):
+        return mjx.make_data(mx).replace(qpos=qpos, qvel=qvel, qacc=qacc, qfrc_applied=qfrc)
+
+    if kernel == "inverse_dynamics":
+        return lambda *s: mjx.inverse(mx, data(*s)).qfrc_inverse
+    if kernel == "mass_matrix":
+        return lambda *s: mjx.full_m(mx, mjx.fwd_position(mx, data(*s)))
+    if kernel == "forward_dynamics":
+        return lambda *s: mjx.forward(mx, data(*s)).qacc
+    if kernel == "bias_forces":
+        def bias(*s):
+            d = mjx.fwd_position(mx, data(*s))
+            return mjx.fwd_velocity(mx, d).qfrc_bias
+        return bias
+    return None
+
+
+def bench_mjx(model, kernel, states, dtype, repeats):
+    with jax.enable_x64(np.dtype(dtype) == np.float64):
+        mjx, mx, args = mjx_setup(model, states, dtype)
+        fn = mjx_kernel(mjx, mx, kernel)
+        if fn is None:
+            return None
+        return time_jax(jax.vmap(fn), args, repeats)
+
+
+# ---- the run --------------------------------------------------------------------------------
+
+
+def device_name() -> str:
+    d = jax.devices()[0]
+    if d.platform == "cpu":
+        return f"cpu ({platform.processor() or platform.machine()}, {os.cpu_count()} cores)"
+    return f"{d.platform} ({d.device_kind})"
+
+
+def run(args) -> list[dict]:
+    rows = []
+    device = device_name()
+
+    def emit(**row):
+        row.update(device=device)
+        row["per_state_us"] = 1e6 * row["run_s"] / row["run_batch"]
+        row["states_per_s"] = row["run_batch"] / row["run_s"]
+        rows.append(row)
+        print(f"{row['library']:9s} {row['robot']:7s} {row['kernel']:19s} {row['dtype']:8s} "
+              f"B={row['run_batch']:8d} compile={row.get('compile_s') or 0:6.2f}s "
+              f"{row['per_state_us']:10.3f} us/state", flush=True)
+
+    for robot in args.robots:
+        model = load_robot(robot)
+        states_all = random_states(model, max(args.batches))
+        for batch in args.batches:
+            states = [x[:batch] for x in states_all]
+            pin_bench = None
+            if "pinocchio" in args.peers:
+                pin_bench = PinocchioBench(robot, model, states, args.threads)
+            for kernel in args.kernels:
+                for dtype in args.dtypes:
+                    c, r = bench_jaxdyn(model, kernel, states, dtype, args.repeats)
+                    emit(library="jaxdyn", robot=robot, kernel=kernel, dtype=dtype, batch=batch,
+                         run_batch=batch, compile_s=c, run_s=r)
+                    if "mjx" in args.peers:
+                        mb = min(batch, args.mjx_max_batch)
+                        out = bench_mjx(model, kernel, [x[:mb] for x in states], dtype,
+                                        args.repeats)
+                        if out is not None:
+                            emit(library="mjx", robot=robot, kernel=kernel, dtype=dtype,
+                                 batch=batch, run_batch=mb, compile_s=out[0], run_s=out[1])
+                if pin_bench is not None:
+                    r = time_python(pin_bench.run(kernel), args.repeats)
+                    emit(library="pinocchio", robot=robot, kernel=kernel, dtype="float64",
+                         batch=batch, run_batch=batch, compile_s=None, run_s=r)
+    return rows
+
+
+def ratios(rows: list[dict]) -> list[dict]:
+    """jaxdyn's speed-up (per state) over each peer, per robot, kernel, dtype and batch."""
+    out = []
+    for r in rows:
+        if r["library"] != "jaxdyn":
+            continue
+        for peer in ("pinocchio", "mjx"):
+            dt = "float64" if peer == "pinocchio" else r["dtype"]
+            match = [p for p in rows if p["library"] == peer and p["robot"] == r["robot"]
+                     and p["kernel"] == r["kernel"] and p["batch"] == r["batch"]
+                     and p["dtype"] == dt]
+            if match:
+                out.append({"robot": r["robot"], "kernel": r["kernel"], "dtype": r["dtype"],
+                            "batch": r["batch"], "peer": peer,
+                            "speedup": match[0]["per_state_us"] / r["per_state_us"]})
+    return out
+
+
+def markdown(rows: list[dict]) -> str:
+    lines = [f"Device: {rows[0]['device']}. Microseconds per state (median of repeats); "
+             "x = jaxdyn's speed-up over the peer (Pinocchio: float64, all cores for "
+             "ID/FD; MJX: same dtype, batch capped as noted).", "",
+             "| robot | kernel | dtype | batch | jaxdyn µs | compile s | Pinocchio µs | x | "
+             "MJX µs (batch) | x |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if r["library"] != "jaxdyn":
+            continue
+
+        def peer(lib, dt):
+            m = [p for p in rows if p["library"] == lib and p["robot"] == r["robot"]
+                 and p["kernel"] == r["kernel"] and p["batch"] == r["batch"]
+                 and p["dtype"] == dt]
+            return m[0] if m else None
+
+        p, x = peer("pinocchio", "float64"), peer("mjx", r["dtype"])
+        cells = [r["robot"], r["kernel"], r["dtype"], str(r["batch"]),
+                 f"{r['per_state_us']:.3g}", f"{r['compile_s']:.2f}"]
+        cells += ([f"{p['per_state_us']:.3g}", f"{p['per_state_us'] / r['per_state_us']:.2f}"]
+                  if p else ["-", "-"])
+        cells += ([f"{x['per_state_us']:.3g} ({x['run_batch']})",
+                   f"{x['per_state_us'] / r['per_state_us']:.0f}"] if x else ["-", "-"])
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def plot(rows: list[dict], path: str):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    robots = sorted({r["robot"] for r in rows})
+    kernels = [k for k in KERNELS if any(r["kernel"] == k for r in rows)]
+    fig, axes = plt.subplots(len(robots), len(kernels), figsize=(3.2 * len(kernels),
+                                                                  2.6 * len(robots)),
+                             squeeze=False, sharex=True)
+    for i, robot in enumerate(robots):
+        for j, kernel in enumerate(kernels):
+            ax = axes[i][j]
+            for lib in ("jaxdyn", "pinocchio", "mjx"):
+                for dtype in sorted({r["dtype"] for r in rows}):
+                    pts = sorted((r["batch"], r["states_per_s"]) for r in rows
+                                 if r["library"] == lib and r["robot"] == robot
+                                 and r["kernel"] == kernel and r["dtype"] == dtype)
+                    if pts:
+                        ax.loglog(*zip(*pts), marker="o", label=f"{lib} {dtype}")
+            ax.set_title(f"{robot}: {kernel}", fontsize=8)
+            ax.tick_params(labelsize=7)
+            if i == len(robots) - 1:
+                ax.set_xlabel("batch", fontsize=8)
+            if j == 0:
+                ax.set_ylabel("states / s", fontsize=8)
+    axes[0][0].legend(fontsize=6)
+    fig.suptitle(rows[0]["device"], fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def update_readme(table: str, marker: str):
+    path = os.path.join(ROOT, os.pardir, "README.md")
+    text = open(path).read()
+    start, end = f"<!-- bench:{marker}:start -->", f"<!-- bench:{marker}:end -->"
+    if start not in text:
+        raise SystemExit(f"README.md has no {start} ... {end} block")
+    head, rest = text.split(start, 1)
+    _, tail = rest.split(end, 1)
+    with open(path, "w") as f:
+        f.write(head + start + "\n" + table + "\n" + end + tail)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--robots", default="ur5,panda,solo12,talos",
+                   type=lambda s: s.split(","), help=f"of {list(ROBOTS)}")
+    p.add_argument("--kernels", default=",".join(KERNELS), type=lambda s: s.split(","))
+    p.add_argument("--batches", default="1,64,4096,65536",
+                   type=lambda s: [int(x) for x in s.split(",")])
+    p.add_argument("--dtypes", default="float32,float64", type=lambda s: s.split(","))
+    p.add_argument("--peers", default="pinocchio,mjx", type=lambda s: [x for x in s.split(",")
+                                                                       if x])
+    p.add_argument("--threads", default=os.cpu_count(), type=int,
+                   help="Pinocchio's threads for rneaInParallel/abaInParallel")
+    p.add_argument("--mjx-max-batch", default=4096, type=int)
+    p.add_argument("--repeats", default=5, type=int)
+    p.add_argument("--out", default=None, help="JSON path (default benchmarks/results/"
+                                               "<device>.json)")
+    p.add_argument("--readme", default=None, help="update README's bench:<NAME> block")
+    args = p.parse_args(argv)
+    jax.config.update("jax_enable_x64", True)
+    rows = run(args)
+    kind = "cpu" if jax.devices()[0].platform == "cpu" else "gpu"
+    out = args.out or os.path.join(ROOT, "results", f"{kind}.json")
+    os.makedirs(os.path.dirname(out), exist_ok=True)
+    with open(out, "w") as f:
+        json.dump({"rows": rows, "ratios": ratios(rows), "argv": sys.argv[1:]}, f, indent=1)
+    plot(rows, os.path.splitext(out)[0] + ".png")
+    table = markdown(rows)
+    print(table)
+    if args.readme:
+        update_readme(table, args.readme)
+
+
+if __name__ == "__main__":
+    main()
