@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP_CORE := $(VENV)/.stamp-core
 STAMP_TEST := $(VENV)/.stamp-test
 
-.PHONY: demo test lint clean
+.PHONY: demo test lint bench clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -23,7 +23,7 @@ demo: $(STAMP_CORE)
 	$(BIN)/python -m jaxdyn demo
 
 lint: $(STAMP_TEST)
-	$(BIN)/ruff check jaxdyn tests
+	$(BIN)/ruff check jaxdyn tests benchmarks
 
 # Two workers (the CI machine has 2 cores); each test module stays on one worker so that its
 # compiled kernels are shared (conftest.py), the corpus' robots spread over both.
@@ -31,6 +31,10 @@ PYTEST_WORKERS ?= 2
 
 test: $(STAMP_TEST) lint
 	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadgroup
+
+# The CPU benchmark against Pinocchio and MJX (benchmarks/results/cpu.json, .png, README table).
+bench: $(STAMP_TEST)
+	$(BIN)/python -m benchmarks.run --readme cpu
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -54,10 +54,14 @@ ROBOTS = {
 
 
 def erd_path(rel: str) -> str:
+    """A file of example-robot-data's robots/ folder; ``JAXDYN_ROBOTS_DIR`` overrides where
+    that folder is (the GPU machine gets a copy of the few files needed)."""
     import sysconfig
 
-    return os.path.join(sysconfig.get_paths()["purelib"], "cmeel.prefix", "share",
-                        "example-robot-data", "robots", rel)
+    root = os.environ.get("JAXDYN_ROBOTS_DIR") or os.path.join(
+        sysconfig.get_paths()["purelib"], "cmeel.prefix", "share", "example-robot-data",
+        "robots")
+    return os.path.join(root, rel)
 
 
 def load_robot(name: str) -> jaxdyn.Model:
@@ -272,7 +276,8 @@ def run(args) -> list[dict]:
                     c, r = bench_jaxdyn(model, kernel, states, dtype, args.repeats)
                     emit(library="jaxdyn", robot=robot, kernel=kernel, dtype=dtype, batch=batch,
                          run_batch=batch, compile_s=c, run_s=r)
-                    if "mjx" in args.peers:
+                    if "mjx" in args.peers and (args.mjx_batches is None
+                                                or batch in args.mjx_batches):
                         mb = min(batch, args.mjx_max_batch)
                         out = bench_mjx(model, kernel, [x[:mb] for x in states], dtype,
                                         args.repeats)
@@ -314,7 +319,7 @@ def markdown(rows: list[dict]) -> str:
         if r["library"] != "jaxdyn":
             continue
 
-        def peer(lib, dt):
+        def peer(lib, dt, r=r):
             m = [p for p in rows if p["library"] == lib and p["robot"] == r["robot"]
                  and p["kernel"] == r["kernel"] and p["batch"] == r["batch"]
                  and p["dtype"] == dt]
@@ -390,6 +395,8 @@ def main(argv=None):
     p.add_argument("--threads", default=os.cpu_count(), type=int,
                    help="Pinocchio's threads for rneaInParallel/abaInParallel")
     p.add_argument("--mjx-max-batch", default=4096, type=int)
+    p.add_argument("--mjx-batches", default=None, type=lambda s: [int(x) for x in s.split(",")],
+                   help="batches at which MJX runs (default: all)")
     p.add_argument("--repeats", default=5, type=int)
     p.add_argument("--out", default=None, help="JSON path (default benchmarks/results/"
                                                "<device>.json)")

@@ -10,6 +10,9 @@ Strategies:
 * ``"scan"`` (default): ``lax.scan`` over bodies in topological order, parents read from a
   buffer by index. Compile time is independent of the number of bodies.
 * ``"unrolled"``: a Python loop unrolled at trace time. Compile time grows with bodies.
+* ``"levels"``: bodies grouped by depth (MJX's ``scan.body_tree`` idea); a Python loop over
+  the levels, each level's bodies vmapped together, parents gathered and children scattered
+  with static indices. Sequential steps = tree depth instead of bodies.
 
 The performance issue measures these (and depth-level vectorisation) and may change the
 default; a change of strategy happens here only.
@@ -27,7 +30,7 @@ from jax import lax
 
 from .model import Model
 
-STRATEGIES = ("scan", "unrolled")
+STRATEGIES = ("scan", "unrolled", "levels")
 DEFAULT_STRATEGY = "scan"
 
 tree_map = jax.tree_util.tree_map
@@ -37,6 +40,15 @@ def _parent_slots(model: Model) -> np.ndarray:
     """Parent index per body, with the world mapped to the extra slot ``nbodies``."""
     nb = model.nbodies
     return np.array([p if p >= 0 else nb for p in model.parents], dtype=np.int32)
+
+
+def depth_levels(model: Model) -> list[np.ndarray]:
+    """Body indices grouped by depth (roots first), each group sorted."""
+    depth = []
+    for p in model.parents:
+        depth.append(0 if p < 0 else depth[p] + 1)
+    depth = np.asarray(depth)
+    return [np.flatnonzero(depth == d) for d in range(int(depth.max()) + 1)] if len(depth) else []
 
 
 def _take(tree, i):
@@ -68,6 +80,12 @@ def forward_pass(model: Model, step: Callable[[Any, Any], Any], inputs: Any, roo
             parent_value = root if parents[i] == nb else outs[parents[i]]
             outs.append(step(_take(inputs, i), parent_value))
         return tree_map(lambda *xs: jnp.stack(xs), *outs)
+    if strategy == "levels":
+        buffer = tree_map(lambda r: jnp.broadcast_to(r, (nb + 1,) + jnp.shape(r)), root)
+        for idx in depth_levels(model):
+            value = jax.vmap(step)(_take(inputs, idx), _take(buffer, parents[idx]))
+            buffer = tree_map(lambda b, v: b.at[idx].set(v.astype(b.dtype)), buffer, value)
+        return tree_map(lambda b: b[:nb], buffer)
     if strategy != "scan":
         raise ValueError(f"unknown tree strategy {strategy!r}; choose from {STRATEGIES}")
 
@@ -102,6 +120,13 @@ def backward_pass(model: Model, to_parent: Callable[[Any, Any], Any], inputs: An
                 c = to_parent(_take(inputs, i), vals[i])
                 vals[parents[i]] = tree_map(jnp.add, vals[parents[i]], c)
         return tree_map(lambda *xs: jnp.stack(xs), *vals)
+    if strategy == "levels":
+        buffer = tree_map(lambda v: jnp.concatenate([v, jnp.zeros_like(v[:1])]), values)
+        for idx in reversed(depth_levels(model)):
+            c = jax.vmap(to_parent)(_take(inputs, idx), _take(buffer, idx))
+            buffer = tree_map(lambda b, ci: b.at[parents[idx]].add(ci.astype(b.dtype)),
+                              buffer, c)
+        return tree_map(lambda b: b[:nb], buffer)
     if strategy != "scan":
         raise ValueError(f"unknown tree strategy {strategy!r}; choose from {STRATEGIES}")
 

@@ -236,7 +236,8 @@ def first_line_of_error(rel: str, floating: bool, options: dict) -> str:
         load(rel, floating, **options)
     except Exception as e:  # noqa: BLE001 - reported as text
         msg = str(e).split(" in /")[0]
-        return re.sub(r"\s+", " ", msg)[:110]
+        msg = re.sub(r" \(eigenvalues [^)]*\)| \(link [^)]*\)|: the mass matrix.*", "", msg)
+        return re.sub(r"\s+", " ", msg)
     return "(loads)"
 
 

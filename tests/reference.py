@@ -258,14 +258,14 @@ def pinocchio_model_from(model: jaxdyn.Model):
     for i in order:
         jt = model.joint_types[i]
         axis = m(model.joint_axis[i], float)
-        jmodel = {
-            "revolute": lambda: pin.JointModelRevoluteUnaligned(axis),
-            # Pinocchio's unbounded revolute joints exist about x, y and z only.
-            "continuous": lambda: _unbounded_revolute(pin, axis),
-            "prismatic": lambda: pin.JointModelPrismaticUnaligned(axis),
-            "ball": pin.JointModelSpherical,
-            "free": pin.JointModelFreeFlyer,
-        }[jt]()
+        if jt == "revolute":
+            jmodel = pin.JointModelRevoluteUnaligned(axis)
+        elif jt == "continuous":  # Pinocchio's unbounded revolute joints: about x, y, z only
+            jmodel = _unbounded_revolute(pin, axis)
+        elif jt == "prismatic":
+            jmodel = pin.JointModelPrismaticUnaligned(axis)
+        else:
+            jmodel = {"ball": pin.JointModelSpherical, "free": pin.JointModelFreeFlyer}[jt]()
         parent = 0 if model.parents[i] < 0 else joint_ids[model.parents[i]]
         placement = pin.SE3(m(model.joint_rotation[i], float), m(model.joint_translation[i],
                                                                   float))

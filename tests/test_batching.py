@@ -23,7 +23,8 @@ def test_chunked_equals_vmap_and_compiles_once():
 
     def tau(q, qd, qdd):
         traces.append(q.shape)  # runs once per trace
-        return {"tau": jaxdyn.inverse_dynamics(model, q, qd, qdd), "M": jaxdyn.mass_matrix(model, q)}
+        return {"tau": jaxdyn.inverse_dynamics(model, q, qd, qdd),
+                "M": jaxdyn.mass_matrix(model, q)}
 
     run = jaxdyn.chunked(tau, chunk_size=8)
     q, qd, qdd, _ = _states(model, 29)  # 3 full chunks and a partial one

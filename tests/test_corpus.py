@@ -16,6 +16,7 @@ import re
 import warnings
 
 import corpus
+import jax
 import numpy as np
 import pytest
 
@@ -32,6 +33,14 @@ FILES = corpus.corpus_files()
 CASES = [(rel, floating) for rel in FILES for floating in (False, True)]
 IDS = [f"{corpus.robot_name(rel)}-{'floating' if fl else 'fixed'}" for rel, fl in CASES]
 LOADABLE = [(c, i) for c, i in zip(CASES, IDS) if corpus.loading_options(*c) is not None]
+
+
+@pytest.fixture(autouse=True)
+def _free_compiled_kernels():
+    """Each robot's kernels are compiled for it alone: drop them after its test (130 robots'
+    executables would otherwise pile up in one worker)."""
+    yield
+    jax.clear_caches()
 
 
 def test_the_corpus_is_all_there():

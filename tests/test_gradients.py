@@ -84,7 +84,7 @@ def _singular_states(model, rng):
     """(name, q, qd) at the configurations where sqrt, norm, atan2 and divisions hide NaNs."""
     def q_with(one_dof, quat):
         parts = []
-        for i, jt in enumerate(model.joint_types):
+        for jt in model.joint_types:
             if jt == "free":
                 parts.append(np.concatenate([[0.1, -0.2, 0.3], quat]))
             elif jt == "ball":

@@ -144,20 +144,27 @@ def test_integrate_configuration_quaternions_and_consistency():
 
 
 def test_tree_strategies_agree():
-    """Both ways of walking the tree give the same numbers."""
+    """Every way of walking the tree gives the same numbers. Kernels are jitted and the
+    strategy is read at trace time, so caches are cleared between strategies, and the jaxpr
+    shows that the strategy really changed (a scan or not)."""
     from jaxdyn import tree
 
     model = get("mixed_tree", np.float64)
     q, qd, qdd, tau = random_state(model, 3)
     results = {}
-    for strategy in tree.STRATEGIES:
-        old = tree.DEFAULT_STRATEGY
-        tree.DEFAULT_STRATEGY = strategy
-        try:
+    old = tree.DEFAULT_STRATEGY
+    try:
+        for strategy in tree.STRATEGIES:
+            tree.DEFAULT_STRATEGY = strategy
+            jax.clear_caches()
+            jaxpr = str(jax.make_jaxpr(jaxdyn.inverse_dynamics.__wrapped__)(model, q, qd, qdd))
+            assert ("scan[" in jaxpr) == (strategy == "scan"), strategy
             results[strategy] = [np.asarray(f) for f in (
                 jaxdyn.inverse_dynamics(model, q, qd, qdd), jaxdyn.mass_matrix(model, q),
                 jaxdyn.forward_dynamics(model, q, qd, tau))]
-        finally:
-            tree.DEFAULT_STRATEGY = old
-    for a, b in zip(results["scan"], results["unrolled"]):
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    finally:
+        tree.DEFAULT_STRATEGY = old
+        jax.clear_caches()
+    for strategy in tree.STRATEGIES:
+        for a, b in zip(results["scan"], results[strategy]):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12, err_msg=strategy)

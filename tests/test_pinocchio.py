@@ -30,11 +30,11 @@ QUANTITIES = ("inverse_dynamics", "mass_matrix", "bias_forces", "forward_dynamic
 # (id, file under example-robot-data/robots, floating base). The Panda's second finger
 # mimics the first; Pinocchio's parser treats it as an independent joint by default and so
 # does ignore_mimic=True.
+# (ID, M and FD of every example-robot-data URDF are in test_corpus.py; these add bias forces
+# and frame poses.)
 ROBOTS = [
     ("panda", "panda_description/urdf/panda.urdf", False),
-    ("ur5", "ur_description/urdf/ur5_robot.urdf", False),
-    ("kinova", "kinova_description/robots/kinova.urdf", False),
-    ("double_pendulum", "double_pendulum_description/urdf/double_pendulum.urdf", False),
+    ("kinova", "kinova_description/robots/kinova.urdf", False),  # continuous joints
     ("solo12", "solo_description/robots/solo12.urdf", True),
     ("talos_reduced", "talos_data/robots/talos_reduced.urdf", True),
 ]
