@@ -193,24 +193,49 @@ def time_python(fn, repeats: int) -> float:
 # ---- MJX ------------------------------------------------------------------------------------
 
 
+def mujoco_states(model, mj, states):
+    """jaxdyn states in MuJoCo's coordinates, vectorised over the batch (``tests/reference.py``'s
+    ``MujocoMap`` per joint): free joints get qvel = [R v; w], qacc = [R (dv + w x v); dw],
+    qfrc = [R f; tau]; other joints are a reordering."""
+    import mujoco
+
+    q, qd, qdd, tau = (np.asarray(x, np.float64) for x in states)
+    n = len(q)
+    qpos, qvel, qacc, qfrc = (np.zeros((n, k)) for k in (mj.nq, mj.nv, mj.nv, mj.nv))
+    for i, name in enumerate(model.joint_names):
+        jid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, name)
+        qa, va = int(mj.jnt_qposadr[jid]), int(mj.jnt_dofadr[jid])
+        sq, sv = model.q_slice(i), model.v_slice(i)
+        nq_i, nv_i = sq.stop - sq.start, sv.stop - sv.start
+        qpos[:, qa:qa + nq_i] = q[:, sq]
+        if model.joint_types[i] != "free":
+            for dst, src in ((qvel, qd), (qacc, qdd), (qfrc, tau)):
+                dst[:, va:va + nv_i] = src[:, sv]
+            continue
+        R = np.asarray(jax.vmap(jaxdyn.spatial.quat_to_matrix)(q[:, sq][:, 3:7]))
+        w, v = qd[:, sv][:, :3], qd[:, sv][:, 3:]
+        dw, dv = qdd[:, sv][:, :3], qdd[:, sv][:, 3:]
+        rot = lambda x, R=R: np.einsum("bij,bj->bi", R, x)  # noqa: E731
+        qvel[:, va:va + 3], qvel[:, va + 3:va + 6] = rot(v), w
+        qacc[:, va:va + 3], qacc[:, va + 3:va + 6] = rot(dv + np.cross(w, v)), dw
+        qfrc[:, va:va + 3], qfrc[:, va + 3:va + 6] = rot(tau[:, sv][:, 3:]), tau[:, sv][:, :3]
+    return qpos, qvel, qacc, qfrc
+
+
 def mjx_setup(model, states, dtype):
-    """(mjx model, batched MJX data args) of ``to_mjcf(model)`` with constraints disabled."""
+    """(mjx module, mjx model, batched MJX state args) of ``to_mjcf(model)`` with constraints
+    and passive forces disabled."""
     import mujoco
     from mujoco import mjx
 
     sys.path.insert(0, os.path.join(ROOT, os.pardir, "tests"))
-    from reference import MujocoMap, disable_constraints_and_passive
+    from reference import disable_constraints_and_passive
 
     mj = disable_constraints_and_passive(mujoco.MjModel.from_xml_string(jaxdyn.to_mjcf(model)))
-    mm = MujocoMap(model, mj)
-    q, qd, qdd, tau = states
-    qpos = np.stack([mm.qpos(x) for x in q])
-    qvel = np.stack([mm.qvel(x, y) for x, y in zip(q, qd)])
-    qacc = np.stack([mm.qacc(x, y, z) for x, y, z in zip(q, qd, qdd)])
-    qfrc = np.stack([np.linalg.solve(mm.T(x).T, t) for x, t in zip(q, tau)])
+    args = mujoco_states(model, mj, states)
     with jax.enable_x64(np.dtype(dtype) == np.float64):
         mx = mjx.put_model(mj)
-    return mjx, mx, [jnp.asarray(x, dtype) for x in (qpos, qvel, qacc, qfrc)]
+    return mjx, mx, [jnp.asarray(x, dtype) for x in args]
 
 
 def mjx_kernel(mjx, mx, kernel: str):
@@ -253,6 +278,7 @@ def device_name() -> str:
 def run(args) -> list[dict]:
     rows = []
     device = device_name()
+    print(f"device: {device}", flush=True)
 
     def emit(**row):
         row.update(device=device)
@@ -273,14 +299,21 @@ def run(args) -> list[dict]:
                 pin_bench = PinocchioBench(robot, model, states, args.threads)
             for kernel in args.kernels:
                 for dtype in args.dtypes:
-                    c, r = bench_jaxdyn(model, kernel, states, dtype, args.repeats)
-                    emit(library="jaxdyn", robot=robot, kernel=kernel, dtype=dtype, batch=batch,
-                         run_batch=batch, compile_s=c, run_s=r)
+                    try:
+                        c, r = bench_jaxdyn(model, kernel, states, dtype, args.repeats)
+                        emit(library="jaxdyn", robot=robot, kernel=kernel, dtype=dtype,
+                             batch=batch, run_batch=batch, compile_s=c, run_s=r)
+                    except Exception as e:  # noqa: BLE001 - e.g. out of device memory
+                        failed(rows, "jaxdyn", robot, kernel, dtype, batch, e)
                     if "mjx" in args.peers and (args.mjx_batches is None
                                                 or batch in args.mjx_batches):
                         mb = min(batch, args.mjx_max_batch)
-                        out = bench_mjx(model, kernel, [x[:mb] for x in states], dtype,
-                                        args.repeats)
+                        try:
+                            out = bench_mjx(model, kernel, [x[:mb] for x in states], dtype,
+                                            args.repeats)
+                        except Exception as e:  # noqa: BLE001
+                            failed(rows, "mjx", robot, kernel, dtype, batch, e)
+                            out = None
                         if out is not None:
                             emit(library="mjx", robot=robot, kernel=kernel, dtype=dtype,
                                  batch=batch, run_batch=mb, compile_s=out[0], run_s=out[1])
@@ -289,6 +322,15 @@ def run(args) -> list[dict]:
                     emit(library="pinocchio", robot=robot, kernel=kernel, dtype="float64",
                          batch=batch, run_batch=batch, compile_s=None, run_s=r)
     return rows
+
+
+def failed(rows, library, robot, kernel, dtype, batch, error):
+    """A run that could not complete (kept in the JSON as ``error``, left out of tables)."""
+    msg = f"{type(error).__name__}: {str(error).splitlines()[0][:200]}"
+    print(f"{library:9s} {robot:7s} {kernel:19s} {dtype:8s} B={batch:8d} FAILED {msg}",
+          flush=True)
+    rows.append({"library": library, "robot": robot, "kernel": kernel, "dtype": dtype,
+                 "batch": batch, "error": msg})
 
 
 def ratios(rows: list[dict]) -> list[dict]:
@@ -403,12 +445,13 @@ def main(argv=None):
     p.add_argument("--readme", default=None, help="update README's bench:<NAME> block")
     args = p.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
-    rows = run(args)
+    all_rows = run(args)
+    rows = [r for r in all_rows if "error" not in r]
     kind = "cpu" if jax.devices()[0].platform == "cpu" else "gpu"
     out = args.out or os.path.join(ROOT, "results", f"{kind}.json")
     os.makedirs(os.path.dirname(out), exist_ok=True)
     with open(out, "w") as f:
-        json.dump({"rows": rows, "ratios": ratios(rows), "argv": sys.argv[1:]}, f, indent=1)
+        json.dump({"rows": all_rows, "ratios": ratios(rows), "argv": sys.argv[1:]}, f, indent=1)
     plot(rows, os.path.splitext(out)[0] + ".png")
     table = markdown(rows)
     print(table)
