@@ -285,6 +285,9 @@ def run(args) -> list[dict]:
         row["per_state_us"] = 1e6 * row["run_s"] / row["run_batch"]
         row["states_per_s"] = row["run_batch"] / row["run_s"]
         rows.append(row)
+        if args.partial:  # so that a run killed at a time limit still leaves its rows
+            with open(args.partial, "w") as f:
+                json.dump({"rows": rows, "partial": True}, f)
         print(f"{row['library']:9s} {row['robot']:7s} {row['kernel']:19s} {row['dtype']:8s} "
               f"B={row['run_batch']:8d} compile={row.get('compile_s') or 0:6.2f}s "
               f"{row['per_state_us']:10.3f} us/state", flush=True)
@@ -442,6 +445,7 @@ def main(argv=None):
     p.add_argument("--repeats", default=5, type=int)
     p.add_argument("--out", default=None, help="JSON path (default benchmarks/results/"
                                                "<device>.json)")
+    p.add_argument("--partial", default=None, help="JSON rewritten after every row")
     p.add_argument("--readme", default=None, help="update README's bench:<NAME> block")
     args = p.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
