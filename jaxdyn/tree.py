@@ -84,7 +84,8 @@ def forward_pass(model: Model, step: Callable[[Any, Any], Any], inputs: Any, roo
         buffer = tree_map(lambda r: jnp.broadcast_to(r, (nb + 1,) + jnp.shape(r)), root)
         for idx in depth_levels(model):
             value = jax.vmap(step)(_take(inputs, idx), _take(buffer, parents[idx]))
-            buffer = tree_map(lambda b, v: b.at[idx].set(v.astype(b.dtype)), buffer, value)
+            buffer = tree_map(lambda b, v, idx=idx: b.at[idx].set(v.astype(b.dtype)), buffer,
+                              value)
         return tree_map(lambda b: b[:nb], buffer)
     if strategy != "scan":
         raise ValueError(f"unknown tree strategy {strategy!r}; choose from {STRATEGIES}")
@@ -124,8 +125,8 @@ def backward_pass(model: Model, to_parent: Callable[[Any, Any], Any], inputs: An
         buffer = tree_map(lambda v: jnp.concatenate([v, jnp.zeros_like(v[:1])]), values)
         for idx in reversed(depth_levels(model)):
             c = jax.vmap(to_parent)(_take(inputs, idx), _take(buffer, idx))
-            buffer = tree_map(lambda b, ci: b.at[parents[idx]].add(ci.astype(b.dtype)),
-                              buffer, c)
+            buffer = tree_map(
+                lambda b, ci, idx=idx: b.at[parents[idx]].add(ci.astype(b.dtype)), buffer, c)
         return tree_map(lambda b: b[:nb], buffer)
     if strategy != "scan":
         raise ValueError(f"unknown tree strategy {strategy!r}; choose from {STRATEGIES}")

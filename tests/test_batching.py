@@ -51,7 +51,7 @@ def test_chunked_errors():
 
 
 def test_map_batched_equals_vmap_under_jit_and_grad():
-    model = get("mixed_tree", np.float64)
+    model = get("double_pendulum", np.float64)
     q, qd, _, tau = (jnp.asarray(x) for x in _states(model, 10, 3))
 
     def fd(q, qd, tau):

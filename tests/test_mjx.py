@@ -8,9 +8,9 @@ MJX's conventions (free-joint velocities, dof order) are converted with
 MJX compiles slowly on the CPU (about 30 s for the 20-body tree), so each model gets ONE
 jitted MJX function returning all four quantities for a vmapped batch of states, compiled
 once per dtype with XLA's backend optimisation level 0 (a third faster to compile, same
-arithmetic up to round-off), and few models: the 2R arm, the double pendulum, the UR5, the
-Panda, Solo12 (floating base, example-robot-data) and one random tree that is both
-floating-base and 20 bodies deep. jaxdyn's side is one jitted
+arithmetic up to round-off), and few models: the 2R arm, the double pendulum, the UR5,
+Solo12 (floating base, example-robot-data) and one random tree that is both floating-base
+and 20 bodies deep. jaxdyn's side is one jitted
 function of its four kernels per model and dtype.
 
 float64: MJX runs in float64 when ``jax_enable_x64`` is on (as in these tests) and the
@@ -33,7 +33,9 @@ mujoco = pytest.importorskip("mujoco")
 mjx = pytest.importorskip("mujoco.mjx")
 
 NSTATES = 4
-MODELS = ["planar_2r", "double_pendulum", "ur5", "panda", "solo12_floating", "tree20_floating_s2"]
+# (The Panda is compared with MuJoCo C in test_mujoco.py; MJX took 70 s per dtype to compile
+# it, the largest single cost of the suite.)
+MODELS = ["planar_2r", "double_pendulum", "ur5", "solo12_floating", "tree20_floating_s2"]
 RTOL = {np.float64: 1e-9, np.float32: 1e-4}
 
 
