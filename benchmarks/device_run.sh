@@ -3,7 +3,7 @@
 # benchmarks/device_robots/ (the four URDFs), results go to $OUT.
 set -u
 export NCCL_NVLS_ENABLE=0
-pip install -q --no-index --no-deps wheels/*.whl 2>&1 | tail -2
+python -m pip install -q --no-index --no-deps wheels/*.whl 2>&1 | grep -v "root user"
 export PYTHONPATH=$PWD JAXDYN_ROBOTS_DIR=$PWD/benchmarks/device_robots
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 python - <<'PY'
