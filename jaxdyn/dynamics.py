@@ -35,7 +35,7 @@ from .kinematics import (
     parent_transforms,
     world_transforms,
 )
-from .model import Model
+from .model import FREE, JOINT_DIMS, Model
 
 _bmv = lambda A, x: jnp.einsum("bij,bj->bi", A, x)  # per-body matrix @ vector
 _bmtv = lambda A, x: jnp.einsum("bji,bj->bi", A, x)  # per-body matrix^T @ vector
@@ -192,6 +192,13 @@ def forward_dynamics(model: Model, q, qd, tau, f_ext=None):
     # Padded (unused) columns get a unit pivot so that D stays invertible; their qdd is 0.
     pivot = layout.pad(model.armature.astype(dtype)) + jnp.asarray(~layout.column_mask, dtype)
 
+    # Free joints (always on root bodies) are solved apart, after pass 2, with their full 6x6
+    # articulated inertia; every other body works at the width of the widest OTHER joint
+    # (1 for a floating-base robot with 1-dof joints) instead of 6.
+    free = np.array([jt == FREE for jt in model.joint_types])
+    narrow = max([JOINT_DIMS[jt][1] for jt in model.joint_types if jt != FREE], default=1)
+    S_n, tau_n, pivot_n = S[:, :, :narrow], tau_pad[:, :narrow], pivot[:, :narrow]
+
     def articulate(x, IA, pA_i):
         """U = IA S, D^-1, u = tau - S^T pA, and the wrench passed to the parent."""
         _, S_i, c_i, tau_i, pivot_i = x
@@ -207,21 +214,39 @@ def forward_dynamics(model: Model, q, qd, tau, f_ext=None):
         X_i = x[0]
         return X_i.T @ Ia @ X_i, X_i.T @ pa
 
-    # Pass 2 (leaves to root): articulated inertias IA and bias forces pA.
-    inputs = (X, S, c, tau_pad, pivot)
+    # Pass 2 (leaves to root): articulated inertias IA and bias forces pA. (A free body is a
+    # root: what it would pass on goes to the world and is dropped.)
+    inputs = (X, S_n, c, tau_n, pivot_n)
     IA, pA = tree.backward_pass(model, to_parent, inputs, (I, pA))
     U, Dinv, u, _, _ = jax.vmap(articulate)(inputs, IA, pA)
 
-    # Pass 3 (root to leaves): accelerations.
+    a0 = _gravity_acceleration(model, None, dtype)
+    a_free = jnp.zeros((model.nbodies, 6), dtype)
+    qdd_free = jnp.zeros((model.nbodies, 6), dtype)
+    if free.any():
+        # S = identity: qdd = (IA + armature)^-1 (tau - pA - IA a'), a = a' + qdd, with
+        # a' = X a0 + c the acceleration the body would have with its joint locked.
+        fb = np.flatnonzero(free)
+        a_locked = _bmv(X[fb], jnp.broadcast_to(a0, (len(fb), 6))) + c[fb]
+        D = IA[fb] + jax.vmap(jnp.diag)(pivot[fb])
+        rhs = tau_pad[fb] - pA[fb] - _bmv(IA[fb], a_locked)
+        qf = jax.vmap(lambda D_i, r: jsl.cho_solve(jsl.cho_factor(D_i), r))(D, rhs)
+        a_free = a_free.at[fb].set(a_locked + qf)
+        qdd_free = qdd_free.at[fb].set(qf)
+
+    # Pass 3 (root to leaves): accelerations (free bodies take theirs from above).
     def accelerate(x, parent):
-        X_i, S_i, c_i, U_i, Dinv_i, u_i = x
+        X_i, S_i, c_i, U_i, Dinv_i, u_i, is_free, a_free_i = x
         a = X_i @ parent[0] + c_i
         qdd_i = Dinv_i @ (u_i - U_i.T @ a)
-        return a + S_i @ qdd_i, qdd_i
+        a = jnp.where(is_free, a_free_i, a + S_i @ qdd_i)
+        return a, qdd_i
 
-    a0 = _gravity_acceleration(model, None, dtype)
-    _, qdd = tree.forward_pass(model, accelerate, (X, S, c, U, Dinv, u),
-                               (a0, jnp.zeros(layout.width, dtype)))
+    _, qdd = tree.forward_pass(
+        model, accelerate, (X, S_n, c, U, Dinv, u, jnp.asarray(free), a_free),
+        (a0, jnp.zeros(narrow, dtype)))
+    qdd = jnp.zeros((model.nbodies, layout.width), dtype).at[:, :narrow].set(qdd)
+    qdd = jnp.where(free[:, None], qdd_free[:, :layout.width], qdd)
     return layout.unpad(qdd)
 
 
