@@ -17,4 +17,7 @@ for _ in range(10):
 ts.sort()
 print(f"copy bandwidth (read + write of 4 GiB, x + 1): {2 * 4 * 2**30 / ts[5] / 1e12:.2f} TB/s")
 PY
+if [ "${TRAVERSAL:-}" != "" ]; then
+  python -m benchmarks.traversal $TRAVERSAL --out "$OUT/traversal_gpu.json" 2>&1 | grep -v "warp"
+fi
 python -m benchmarks.run "$@" --partial "$OUT/gpu_partial.json" --out "$OUT/gpu.json" 2>&1 | grep -v "warp"

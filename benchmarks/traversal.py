@@ -42,6 +42,9 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--robots", default="panda,talos", type=lambda s: s.split(","))
     p.add_argument("--batch", default=4096, type=int)
+    p.add_argument("--kernels", default=",".join(KERNELS), type=lambda s: s.split(","))
+    p.add_argument("--strategies", default=",".join(tree.STRATEGIES),
+                   type=lambda s: s.split(","))
     p.add_argument("--dtype", default="float32")
     p.add_argument("--repeats", default=5, type=int)
     p.add_argument("--out", default=None)
@@ -53,14 +56,14 @@ def main(argv=None):
         for robot in args.robots:
             model = load_robot(robot)
             states = random_states(model, args.batch)
-            for strategy in tree.STRATEGIES:
+            for strategy in args.strategies:
                 tree.DEFAULT_STRATEGY = strategy
                 jax.clear_caches()
                 m32 = model.astype(args.dtype)
                 q, qd, qdd = (jnp.asarray(x[0], args.dtype) for x in states[:3])
                 eqns = jaxpr_size(jax.make_jaxpr(jaxdyn.inverse_dynamics.__wrapped__)(
                     m32, q, qd, qdd).jaxpr)
-                for kernel in KERNELS:
+                for kernel in args.kernels:
                     fn = jax.vmap(jaxdyn_kernel(m32, kernel))
                     xs = [jnp.asarray(x, args.dtype) for x in states]
                     c, r = time_jax(fn, xs, args.repeats)
