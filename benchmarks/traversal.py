@@ -51,7 +51,7 @@ def main(argv=None):
     args = p.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     rows = []
-    old = tree.DEFAULT_STRATEGY
+    old = tree.DEFAULT_STRATEGY  # None: per backend
     try:
         for robot in args.robots:
             model = load_robot(robot)

@@ -7,15 +7,15 @@ all bodies at once outside the passes, so the serial part stays small.
 
 Strategies:
 
-* ``"scan"`` (default): ``lax.scan`` over bodies in topological order, parents read from a
-  buffer by index. Compile time is independent of the number of bodies.
+* ``"scan"`` (default on the CPU): ``lax.scan`` over bodies in topological order, parents
+  read from a buffer by index. Compile time is independent of the number of bodies.
 * ``"unrolled"``: a Python loop unrolled at trace time. Compile time grows with bodies.
 * ``"levels"``: bodies grouped by depth (MJX's ``scan.body_tree`` idea); a Python loop over
   the levels, each level's bodies vmapped together, parents gathered and children scattered
-  with static indices. Sequential steps = tree depth instead of bodies.
+  with static indices. Sequential steps = tree depth instead of bodies. Default on GPUs.
 
-The performance issue measures these (and depth-level vectorisation) and may change the
-default; a change of strategy happens here only.
+The choice is made here only (``default_strategy``), from the measurements in
+``benchmarks/NOTES.md``.
 """
 
 from __future__ import annotations
@@ -31,7 +31,19 @@ from jax import lax
 from .model import Model
 
 STRATEGIES = ("scan", "unrolled", "levels")
-DEFAULT_STRATEGY = "scan"
+#: ``None``: chosen per backend by ``default_strategy``; set a name to force one.
+DEFAULT_STRATEGY = None
+#: Measured (benchmarks/NOTES.md): on the CPU scan compiles in time independent of the body
+#: count and runs within 2x of the others; on a GPU (H200, B = 2^20) levels runs ID and FD
+#: 1.2-1.5x faster than scan (Talos FD 0.076 vs 0.115 µs/state) for a compile under 4 s.
+BACKEND_STRATEGY = {"cpu": "scan", "gpu": "levels", "cuda": "levels", "rocm": "levels"}
+
+
+def default_strategy() -> str:
+    """The strategy kernels use: ``DEFAULT_STRATEGY`` if set, else the backend's."""
+    if DEFAULT_STRATEGY is not None:
+        return DEFAULT_STRATEGY
+    return BACKEND_STRATEGY.get(jax.default_backend(), "scan")
 
 tree_map = jax.tree_util.tree_map
 
@@ -71,7 +83,7 @@ def forward_pass(model: Model, step: Callable[[Any, Any], Any], inputs: Any, roo
     Returns:
         pytree of outputs with a leading body axis.
     """
-    strategy = strategy or DEFAULT_STRATEGY
+    strategy = strategy or default_strategy()
     nb = model.nbodies
     parents = _parent_slots(model)
     if strategy == "unrolled":
@@ -111,7 +123,7 @@ def backward_pass(model: Model, to_parent: Callable[[Any, Any], Any], inputs: An
     ``values[i]`` is final (every child added) when ``to_parent`` sees it.
     Returns the accumulated values (leading body axis).
     """
-    strategy = strategy or DEFAULT_STRATEGY
+    strategy = strategy or default_strategy()
     nb = model.nbodies
     parents = _parent_slots(model)
     if strategy == "unrolled":

@@ -158,6 +158,7 @@ def test_tree_strategies_agree():
             tree.DEFAULT_STRATEGY = strategy
             jax.clear_caches()
             jaxpr = str(jax.make_jaxpr(jaxdyn.inverse_dynamics.__wrapped__)(model, q, qd, qdd))
+            assert tree.default_strategy() == strategy
             assert ("scan[" in jaxpr) == (strategy == "scan"), strategy
             results[strategy] = [np.asarray(f) for f in (
                 jaxdyn.inverse_dynamics(model, q, qd, qdd), jaxdyn.mass_matrix(model, q),
