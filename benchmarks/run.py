@@ -10,8 +10,8 @@ calls, microseconds per state and states per second.
 
 Kernels: inverse_dynamics, mass_matrix, forward_dynamics, bias_forces, and the derivatives
 d tau / d(q, qd, qdd) (``d_inverse_dynamics``) and d qdd / d(q, qd, tau)
-(``d_forward_dynamics``); derivatives in q are taken in the tangent space (through
-``integrate_configuration``), as Pinocchio's are.
+(``d_forward_dynamics``): ``jaxdyn.inverse_dynamics_derivatives`` and
+``forward_dynamics_derivatives``, in the tangent space of q as Pinocchio's are.
 
 Peers: Pinocchio (CPU; ``rneaInParallel`` / ``abaInParallel`` on all cores; ``crba``,
 ``nonLinearEffects``, ``computeRNEADerivatives``, ``computeABADerivatives`` looped in Python,
@@ -81,11 +81,6 @@ def random_states(model, n: int, seed: int = 0):
 # ---- jaxdyn ---------------------------------------------------------------------------------
 
 
-def _tangent(model, f):
-    """f(q, ...) as a function of a tangent perturbation dq (nv,) at q."""
-    return lambda q, dq, *rest: f(jaxdyn.integrate_configuration(model, q, dq, 1.0), *rest)
-
-
 def jaxdyn_kernel(model, kernel: str):
     """(function of one state, the state arguments it takes) for ``kernel``."""
     m = model
@@ -97,16 +92,10 @@ def jaxdyn_kernel(model, kernel: str):
         return lambda q, qd, qdd, tau: jaxdyn.forward_dynamics(m, q, qd, tau)
     if kernel == "bias_forces":
         return lambda q, qd, qdd, tau: jaxdyn.bias_forces(m, q, qd)
-    if kernel in ("d_inverse_dynamics", "d_forward_dynamics"):
-        f = jaxdyn.inverse_dynamics if kernel == "d_inverse_dynamics" else jaxdyn.forward_dynamics
-        g = _tangent(m, lambda q, qd, a: f(m, q, qd, a))
-
-        def derivatives(q, qd, qdd, tau):
-            a = qdd if kernel == "d_inverse_dynamics" else tau
-            zero = jnp.zeros(m.nv, qd.dtype)
-            return jax.jacfwd(g, argnums=(1, 2, 3))(q, zero, qd, a)
-
-        return derivatives
+    if kernel == "d_inverse_dynamics":
+        return lambda q, qd, qdd, tau: jaxdyn.inverse_dynamics_derivatives(m, q, qd, qdd)
+    if kernel == "d_forward_dynamics":
+        return lambda q, qd, qdd, tau: jaxdyn.forward_dynamics_derivatives(m, q, qd, tau)
     raise ValueError(f"unknown kernel {kernel!r}; kernels: {KERNELS}")
 
 

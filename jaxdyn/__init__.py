@@ -8,6 +8,8 @@ from . import robots, spatial
 from .batching import chunked, map_batched
 from .builder import ModelBuilder, ModelError
 from .checks import checked
+from .derivatives import forward_dynamics_derivatives
+from .derivatives import inverse_dynamics_derivatives
 from .dynamics import aba
 from .dynamics import bias_forces
 from .dynamics import coriolis_forces
@@ -47,12 +49,14 @@ __all__ = [
     "crba",
     "forward_dynamics",
     "forward_dynamics_cholesky",
+    "forward_dynamics_derivatives",
     "forward_kinematics",
     "from_mujoco",
     "frame_poses",
     "gravity_forces",
     "integrate_configuration",
     "inverse_dynamics",
+    "inverse_dynamics_derivatives",
     "joint_damping_forces",
     "load_mjcf",
     "load_urdf",

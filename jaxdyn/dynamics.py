@@ -37,8 +37,9 @@ from .kinematics import (
 )
 from .model import FREE, JOINT_DIMS, Model
 
-_bmv = lambda A, x: jnp.einsum("bij,bj->bi", A, x)  # per-body matrix @ vector
-_bmtv = lambda A, x: jnp.einsum("bji,bj->bi", A, x)  # per-body matrix^T @ vector
+_mv, _mm, _T = spatial.matvec, spatial.matmul, spatial.transpose
+_bmv = _mv  # per-body matrix @ vector
+_bmtv = lambda A, x: _mv(_T(A), x)  # per-body matrix^T @ vector
 
 
 def body_inertias(model: Model):
@@ -62,8 +63,8 @@ def _rnea(model: Model, q, qd, qdd, f_ext=None, gravity=None):
     def forward(x, parent):
         X_i, vJ_i, aJ_i = x
         v_parent, a_parent = parent
-        v = X_i @ v_parent + vJ_i
-        a = X_i @ a_parent + aJ_i + spatial.cross_motion(v, vJ_i)
+        v = _mv(X_i, v_parent) + vJ_i
+        a = _mv(X_i, a_parent) + aJ_i + spatial.cross_motion(v, vJ_i)
         return v, a
 
     a0 = _gravity_acceleration(model, gravity, X.dtype)
@@ -74,7 +75,7 @@ def _rnea(model: Model, q, qd, qdd, f_ext=None, gravity=None):
     f = _bmv(I, a) + jax.vmap(spatial.cross_force)(v, _bmv(I, v))
     if f_ext is not None:
         f = f - f_ext
-    f = tree.backward_pass(model, lambda X_i, f_i: X_i.T @ f_i, X, f)
+    f = tree.backward_pass(model, lambda X_i, f_i: _mv(X_i.T, f_i), X, f)
     return layout.unpad(_bmtv(S, f))
 
 
@@ -150,10 +151,10 @@ def mass_matrix(model: Model, q):
     S = motion_subspaces(model, layout).astype(dtype)
     to_ref = jax.vmap(jax.vmap(spatial.motion_to_parent, in_axes=(None, 1), out_axes=1))
     Sw = to_ref(X_ref_body, S)  # (nbodies, 6, W)
-    F = IC @ Sw
+    F = _mm(IC, Sw)
     flat = lambda X: X.transpose(0, 2, 1).reshape(-1, 6)[layout.dof_flat]  # (nv, 6)
     Sw_d, F_d = flat(Sw), flat(F)
-    M_full = Sw_d @ F_d.T
+    M_full = _mm(Sw_d, F_d.T)
 
     # Keep entries where d1's body is d2's or an ancestor, with d1 <= d2 (ancestors' dofs come
     # first), then mirror, so that M is exactly symmetric.
@@ -202,17 +203,17 @@ def forward_dynamics(model: Model, q, qd, tau, f_ext=None):
     def articulate(x, IA, pA_i):
         """U = IA S, D^-1, u = tau - S^T pA, and the wrench passed to the parent."""
         _, S_i, c_i, tau_i, pivot_i = x
-        U = IA @ S_i
-        Dinv = _inverse_spd(S_i.T @ U + jnp.diag(pivot_i))
-        u = tau_i - S_i.T @ pA_i
-        Ia = IA - U @ Dinv @ U.T
-        pa = pA_i + Ia @ c_i + U @ (Dinv @ u)
+        U = _mm(IA, S_i)
+        Dinv = _inverse_spd(_mm(S_i.T, U) + jnp.diag(pivot_i))
+        u = tau_i - _mv(S_i.T, pA_i)
+        Ia = IA - _mm(_mm(U, Dinv), U.T)
+        pa = pA_i + _mv(Ia, c_i) + _mv(U, _mv(Dinv, u))
         return U, Dinv, u, Ia, pa
 
     def to_parent(x, IA_pA):
         *_, Ia, pa = articulate(x, *IA_pA)
         X_i = x[0]
-        return X_i.T @ Ia @ X_i, X_i.T @ pa
+        return _mm(_mm(X_i.T, Ia), X_i), _mv(X_i.T, pa)
 
     # Pass 2 (leaves to root): articulated inertias IA and bias forces pA. (A free body is a
     # root: what it would pass on goes to the world and is dropped.)
@@ -237,9 +238,9 @@ def forward_dynamics(model: Model, q, qd, tau, f_ext=None):
     # Pass 3 (root to leaves): accelerations (free bodies take theirs from above).
     def accelerate(x, parent):
         X_i, S_i, c_i, U_i, Dinv_i, u_i, is_free, a_free_i = x
-        a = X_i @ parent[0] + c_i
-        qdd_i = Dinv_i @ (u_i - U_i.T @ a)
-        a = jnp.where(is_free, a_free_i, a + S_i @ qdd_i)
+        a = _mv(X_i, parent[0]) + c_i
+        qdd_i = _mv(Dinv_i, u_i - _mv(U_i.T, a))
+        a = jnp.where(is_free, a_free_i, a + _mv(S_i, qdd_i))
         return a, qdd_i
 
     _, qdd = tree.forward_pass(

@@ -25,7 +25,7 @@ def parent_transforms(model: Model, q):
     (R (nbodies, 3, 3), p (nbodies, 3))."""
     Rj, pj = joint_transforms(model, q, joint_layout(model))
     R0, p0 = model.joint_rotation.astype(Rj.dtype), model.joint_translation.astype(Rj.dtype)
-    return R0 @ Rj, jnp.einsum("bij,bj->bi", R0, pj) + p0
+    return spatial.matmul(R0, Rj), spatial.matvec(R0, pj) + p0
 
 
 def motion_transforms(model: Model, q):
@@ -75,7 +75,7 @@ def frame_poses(model: Model, q):
 
 def joint_twists(model: Model, S, qd):
     """Joint twists ``S_i qd_i`` (nbodies, 6) from padded subspaces ``S`` (nbodies, 6, W)."""
-    return jnp.einsum("bij,bj->bi", S, joint_layout(model).pad(qd))
+    return spatial.matvec(S, joint_layout(model).pad(qd))
 
 
 @jax.jit
@@ -92,5 +92,5 @@ def body_velocities(model: Model, q, qd):
 def _propagate_velocities(model: Model, X, vJ):
     """Root to leaves: ``v_i = X_i v_parent + vJ_i`` with X the (nbodies, 6, 6) motion
     transforms."""
-    return tree.forward_pass(model, lambda x, v_parent: x[0] @ v_parent + x[1], (X, vJ),
-                             jnp.zeros(6, vJ.dtype))
+    step = lambda x, v_parent: spatial.matvec(x[0], v_parent) + x[1]
+    return tree.forward_pass(model, step, (X, vJ), jnp.zeros(6, vJ.dtype))

@@ -30,6 +30,34 @@ _NEXT = (1, 2, 0)
 _PREV = (2, 0, 1)
 
 
+# --------------------------------------------------------------------------------------------
+# Small matrix products. XLA's CPU backend runs a batched dot of tiny matrices (3x3, 6x6) far
+# slower than the same arithmetic written as k multiply-adds of columns, which it fuses into one
+# loop over the batch (benchmarks/NOTES.md: a batch of 6x6 X^T I X, 230 ms -> 10 ms). Every
+# kernel's per-body products go through these two functions.
+
+
+def matvec(A, x):
+    """``A @ x`` over the last axes: A (..., n, k), x (..., k) -> (..., n)."""
+    out = A[..., :, 0] * x[..., None, 0]
+    for k in range(1, A.shape[-1]):
+        out = out + A[..., :, k] * x[..., None, k]
+    return out
+
+
+def matmul(A, B):
+    """``A @ B`` over the last two axes: A (..., n, k), B (..., k, m) -> (..., n, m)."""
+    out = A[..., :, 0, None] * B[..., None, 0, :]
+    for k in range(1, A.shape[-1]):
+        out = out + A[..., :, k, None] * B[..., None, k, :]
+    return out
+
+
+def transpose(A):
+    """``A^T`` over the last two axes."""
+    return jnp.swapaxes(A, -1, -2)
+
+
 def cross(a, b):
     """``a x b`` of 3-vectors (last axis). Written with two index permutations: fewer XLA
     operations than ``jnp.cross`` (compile time is dominated by operation count)."""
@@ -53,7 +81,7 @@ def rotation_about_axis(axis, angle):
     """Rotation matrix (3, 3) of ``angle`` about the unit ``axis`` (3,) (Rodrigues)."""
     c, s = jnp.cos(angle), jnp.sin(angle)
     K = skew(axis)
-    return jnp.eye(3, dtype=K.dtype) + s * K + (1.0 - c) * (K @ K)
+    return jnp.eye(3, dtype=K.dtype) + s * K + (1.0 - c) * matmul(K, K)
 
 
 # --------------------------------------------------------------------------------------------
@@ -141,7 +169,7 @@ def compose(X_a_b, X_b_c):
     """``X_a_c`` from ``X_a_b`` and ``X_b_c`` (each a pair (R (3, 3), p (3,)))."""
     R_ab, p_ab = X_a_b
     R_bc, p_bc = X_b_c
-    return R_ab @ R_bc, R_ab @ p_bc + p_ab
+    return matmul(R_ab, R_bc), matvec(R_ab, p_bc) + p_ab
 
 
 # --------------------------------------------------------------------------------------------
@@ -152,22 +180,22 @@ def motion_to_child(X_parent_child, m_parent):
     """A twist/motion (6,) in the parent frame re-expressed in the child frame."""
     R, p = X_parent_child
     w, v = m_parent[:3], m_parent[3:]
-    return jnp.concatenate([R.T @ w, R.T @ (v + cross(w, p))])
+    return jnp.concatenate([matvec(R.T, w), matvec(R.T, v + cross(w, p))])
 
 
 def motion_to_parent(X_parent_child, m_child):
     """A twist/motion (6,) in the child frame re-expressed in the parent frame."""
     R, p = X_parent_child
-    w = R @ m_child[:3]
-    v = R @ m_child[3:]
+    w = matvec(R, m_child[:3])
+    v = matvec(R, m_child[3:])
     return jnp.concatenate([w, v + cross(p, w)])
 
 
 def force_to_parent(X_parent_child, f_child):
     """A wrench (6,) in the child frame re-expressed in the parent frame."""
     R, p = X_parent_child
-    f = R @ f_child[3:]
-    n = R @ f_child[:3] + cross(p, f)
+    f = matvec(R, f_child[3:])
+    n = matvec(R, f_child[:3]) + cross(p, f)
     return jnp.concatenate([n, f])
 
 
@@ -176,7 +204,7 @@ def motion_transform_matrix(X_parent_child):
     R, p = X_parent_child
     Rt = R.T
     zero = jnp.zeros_like(R)
-    return jnp.block([[Rt, zero], [-Rt @ skew(p), Rt]])
+    return jnp.block([[Rt, zero], [-matmul(Rt, skew(p)), Rt]])
 
 
 def cross_motion(v, m):
@@ -197,7 +225,7 @@ def spatial_inertia(mass, com, inertia_com):
     """Spatial inertia (6, 6) about the frame origin from mass (), centre of mass (3,) and
     rotational inertia about the centre of mass (3, 3), all in the same frame."""
     C = skew(com)
-    top_left = inertia_com + mass * (C @ C.T)
+    top_left = inertia_com + mass * matmul(C, C.T)
     eye = jnp.eye(3, dtype=C.dtype)
     return jnp.block([[top_left, mass * C], [mass * C.T, mass * eye]])
 
@@ -206,4 +234,4 @@ def inertia_to_parent(X_parent_child, I_child):
     """Spatial inertia (6, 6) in the child frame re-expressed in the parent frame:
     ``X^T I X`` with ``X = motion_transform_matrix(X_parent_child)``."""
     X = motion_transform_matrix(X_parent_child)
-    return X.T @ I_child @ X
+    return matmul(matmul(X.T, I_child), X)

@@ -1,0 +1,71 @@
+"""First derivatives of inverse and forward dynamics (Pinocchio's ``computeRNEADerivatives``
+and ``computeABADerivatives``).
+
+Derivatives with respect to the configuration are taken in its tangent space: column ``k`` of
+``d/dq`` is the derivative along ``q(e) = integrate_configuration(model, q, e * e_k, 1)`` at
+``e = 0``. For free and ball joints that is a perturbation of the body twist in the body's own
+frame, as in Pinocchio; for every other joint it is the plain partial derivative.
+
+How they are computed (benchmarks/NOTES.md has the timings):
+
+* ``d tau / d(q, qd)``: one forward-mode pass through RNEA with ``2 nv`` tangents at once.
+* ``d tau / d qdd = M(q)``: RNEA is linear in ``qdd``, so the CRBA gives it exactly, without
+  ``nv`` more tangents.
+* forward dynamics by the implicit function theorem on ``tau = ID(q, qd, qdd)`` at
+  ``qdd = FD(q, qd, tau)`` (Carpentier & Mansard, RSS 2018, section IV):
+  ``d qdd / dx = -M^-1 d ID / dx`` for ``x`` in ``(q, qd)`` and ``d qdd / d tau = M^-1``. This
+  never differentiates through ABA's pivots.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+
+from .checks import check_external_forces, check_state
+from .dynamics import _rnea, forward_dynamics, mass_matrix
+from .joints import integrate_configuration
+from .model import Model
+
+
+def _rnea_partials(model: Model, q, qd, qdd, f_ext):
+    """(d ID / d q (tangent), d ID / d qd), each (nv, nv), by one jacfwd over both."""
+
+    def tau(dq, qd):
+        return _rnea(model, integrate_configuration(model, q, dq, 1.0), qd, qdd, f_ext)
+
+    return jax.jacfwd(tau, argnums=(0, 1))(jnp.zeros_like(qd), qd)
+
+
+@jax.jit
+def inverse_dynamics_derivatives(model: Model, q, qd, qdd, f_ext=None):
+    """Partial derivatives of ``tau = inverse_dynamics(model, q, qd, qdd, f_ext)``.
+
+    Args:
+        q: (nq,). qd, qdd: (nv,). f_ext: optional (nbodies, 6) body-frame wrenches, held fixed.
+    Returns:
+        (dtau_dq, dtau_dqd, dtau_dqdd), each (nv, nv); ``dtau_dq`` in the tangent space of
+        ``q`` (module notes), ``dtau_dqdd`` is the mass matrix (armature included).
+    """
+    q, qd, qdd = check_state(model, q=q, qd=qd, qdd=qdd)
+    f_ext = check_external_forces(model, f_ext)
+    dtau_dq, dtau_dqd = _rnea_partials(model, q, qd, qdd, f_ext)
+    return dtau_dq, dtau_dqd, mass_matrix(model, q)
+
+
+@jax.jit
+def forward_dynamics_derivatives(model: Model, q, qd, tau, f_ext=None):
+    """Partial derivatives of ``qdd = forward_dynamics(model, q, qd, tau, f_ext)``.
+
+    Returns:
+        (dqdd_dq, dqdd_dqd, dqdd_dtau), each (nv, nv); ``dqdd_dq`` in the tangent space of
+        ``q``; ``dqdd_dtau`` is ``M(q)^-1``.
+    """
+    q, qd, tau = check_state(model, q=q, qd=qd, tau=tau)
+    f_ext = check_external_forces(model, f_ext)
+    qdd = forward_dynamics(model, q, qd, tau, f_ext)
+    dtau_dq, dtau_dqd = _rnea_partials(model, q, qd, qdd, f_ext)
+    chol = jsl.cho_factor(mass_matrix(model, q))
+    Minv = jsl.cho_solve(chol, jnp.eye(model.nv, dtype=qdd.dtype))
+    return -(Minv @ dtau_dq), -(Minv @ dtau_dqd), Minv

@@ -1,0 +1,83 @@
+"""inverse_dynamics_derivatives and forward_dynamics_derivatives against autodiff straight
+through the kernels (RNEA and ABA), against Pinocchio's computeRNEADerivatives /
+computeABADerivatives, and float32 against float64."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from models import get, random_state
+from reference import PinocchioMap, erd_path
+
+import jaxdyn
+
+
+@jax.jit
+def _autodiff(model, q, qd, qdd, tau, f_ext):
+    """The reference: jacfwd straight through RNEA and ABA, in (tangent of q, qd, qdd/tau)."""
+
+    def jac(f, x):
+        g = lambda dq, qd, x: f(model, jaxdyn.integrate_configuration(model, q, dq, 1.0), qd, x,
+                                f_ext)
+        return jax.jacfwd(g, argnums=(0, 1, 2))(jnp.zeros_like(qd), qd, x)
+
+    return jac(jaxdyn.inverse_dynamics, qdd), jac(jaxdyn.forward_dynamics, tau)
+
+
+@pytest.mark.parametrize("name", ["mixed_tree", "mixed_tree_fixed", "planar_2r"])
+def test_match_autodiff_through_the_kernels(name):
+    model = get(name, np.float64)
+    for seed in range(2):
+        q, qd, qdd, tau = random_state(model, seed)
+        f_ext = np.random.default_rng(seed).normal(size=(model.nbodies, 6))
+        ref_id, ref_fd = _autodiff(model, q, qd, qdd, tau, f_ext)
+        ours = jaxdyn.inverse_dynamics_derivatives(model, q, qd, qdd, f_ext)
+        for a, b, what in zip(ours, ref_id, ("dq", "dqd", "dqdd")):
+            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9, err_msg=f"dtau/{what}")
+        ours = jaxdyn.forward_dynamics_derivatives(model, q, qd, tau, f_ext)
+        for a, b, what in zip(ours, ref_fd, ("dq", "dqd", "dtau")):
+            np.testing.assert_allclose(a, b, rtol=1e-8, atol=1e-8, err_msg=f"dqdd/{what}")
+
+
+def test_float32_matches_float64():
+    m64 = get("mixed_tree", np.float64)
+    m32 = m64.astype(np.float32)
+    q, qd, qdd, tau = random_state(m64, 4)
+    for fn, x in ((jaxdyn.inverse_dynamics_derivatives, qdd),
+                  (jaxdyn.forward_dynamics_derivatives, tau)):
+        hi = fn(m64, q, qd, x)
+        lo = fn(m32, *(np.float32(a) for a in (q, qd, x)))
+        for a, b in zip(lo, hi):
+            assert a.dtype == jnp.float32
+            err = np.max(np.abs(np.asarray(a, float) - b)) / np.max(np.abs(b))
+            assert err < 1e-4, err
+
+
+ROBOTS = [("panda", "panda_description/urdf/panda.urdf", False),
+          ("solo12", "solo_description/robots/solo12.urdf", True)]
+
+
+@pytest.mark.parametrize("rel,floating", [r[1:] for r in ROBOTS], ids=[r[0] for r in ROBOTS])
+def test_match_pinocchio(rel, floating):
+    pin = pytest.importorskip("pinocchio")
+    path = erd_path(rel)
+    model = jaxdyn.load_urdf(path, floating_base=floating, ignore_mimic=True)
+    pm_model = (pin.buildModelFromUrdf(path, pin.JointModelFreeFlyer()) if floating
+                else pin.buildModelFromUrdf(path))
+    pm = PinocchioMap(model, pm_model)
+    data = pm_model.createData()
+    sym = lambda A: np.triu(A) + np.triu(A, 1).T
+    for seed in range(2):
+        q, qd, qdd, tau = random_state(model, seed)
+        ours = jaxdyn.inverse_dynamics_derivatives(model, q, qd, qdd)
+        pin.computeRNEADerivatives(pm_model, data, pm.q(q), pm.v(qd), pm.v(qdd))
+        ref = (data.dtau_dq, data.dtau_dv, sym(data.M))
+        for a, b, what in zip(ours, ref, ("dq", "dqd", "dqdd")):
+            np.testing.assert_allclose(a, pm.matrix(b), rtol=1e-9, atol=1e-9,
+                                       err_msg=f"dtau/{what}")
+        ours = jaxdyn.forward_dynamics_derivatives(model, q, qd, tau)
+        pin.computeABADerivatives(pm_model, data, pm.q(q), pm.v(qd), pm.v(tau))
+        ref = (data.ddq_dq, data.ddq_dv, sym(data.Minv))
+        for a, b, what in zip(ours, ref, ("dq", "dqd", "dtau")):
+            np.testing.assert_allclose(a, pm.matrix(b), rtol=1e-8, atol=1e-8,
+                                       err_msg=f"dqdd/{what}")

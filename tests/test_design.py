@@ -1,0 +1,90 @@
+"""Timing-free guards of the performance design (issue 4): kernels compile once per model
+structure, and the traced program of inverse dynamics does not grow with the number of bodies
+for the traversal each backend uses (tree.BACKEND_STRATEGY)."""
+
+import jax
+import jax.extend as jex
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from models import get, random_state
+
+import jaxdyn
+from jaxdyn import tree
+
+
+def _n_eqns(jaxpr) -> int:
+    """Equations of a jaxpr, counting those of every sub-jaxpr (scan bodies, pjit calls)."""
+    return len(jaxpr.eqns) + sum(_n_eqns(sub) for sub in jex.core.subjaxprs(jaxpr))
+
+
+def _tree(n_bodies: int, shape: str) -> jaxdyn.Model:
+    """A chain (depth = bodies) or a star (every body on the root: depth 2) of revolute
+    bodies with alternating axes."""
+    b = jaxdyn.ModelBuilder(source=f"{shape}{n_bodies}")
+    b.add_body("b0", mass=1.0, inertia=np.eye(3) * 0.01)
+    for i in range(1, n_bodies):
+        parent = f"b{i - 1}" if shape == "chain" else "b0"
+        b.add_body(f"b{i}", parent=parent, axis=np.roll([0.0, 0.0, 1.0], i), xyz=(0.1, 0, 0),
+                   mass=1.0, com=(0.05, 0, 0), inertia=np.eye(3) * 0.01)
+    return b.build(np.float64)
+
+
+def _id_size(model, strategy) -> int:
+    old = tree.DEFAULT_STRATEGY
+    tree.DEFAULT_STRATEGY = strategy
+    jax.clear_caches()  # traces are cached per argument structure, not per strategy
+    try:
+        z = jnp.zeros(model.nv)
+        closed = jax.make_jaxpr(jaxdyn.inverse_dynamics.__wrapped__)(
+            model, jaxdyn.neutral_configuration(model), z, z)
+        return _n_eqns(closed.jaxpr)
+    finally:
+        tree.DEFAULT_STRATEGY = old
+        jax.clear_caches()
+
+
+@pytest.mark.parametrize("backend", sorted(set(tree.BACKEND_STRATEGY.values())))
+def test_inverse_dynamics_jaxpr_is_sublinear_in_bodies(backend):
+    """scan (CPU): the program is the same size for 4 or 64 bodies in a chain. levels (GPUs):
+    it grows with the tree's depth, not its bodies, so a star of 64 is no bigger than one of
+    4. A Python loop over bodies ("unrolled") fails this, as the last check shows."""
+    shape = "chain" if backend == "scan" else "star"
+    small, large = (_id_size(_tree(n, shape), backend) for n in (4, 64))
+    assert large <= 1.1 * small, (backend, small, large)
+    unrolled_small, unrolled_large = (_id_size(_tree(n, shape), "unrolled") for n in (4, 64))
+    assert unrolled_large > 5 * unrolled_small  # the guard can fail
+
+
+KERNELS = {
+    "inverse_dynamics": lambda m, q, qd, x: jaxdyn.inverse_dynamics(m, q, qd, x),
+    "mass_matrix": lambda m, q, qd, x: jaxdyn.mass_matrix(m, q),
+    "forward_dynamics": lambda m, q, qd, x: jaxdyn.forward_dynamics(m, q, qd, x),
+    "bias_forces": lambda m, q, qd, x: jaxdyn.bias_forces(m, q, qd),
+    "inverse_dynamics_derivatives":
+        lambda m, q, qd, x: jaxdyn.inverse_dynamics_derivatives(m, q, qd, x),
+    "forward_dynamics_derivatives":
+        lambda m, q, qd, x: jaxdyn.forward_dynamics_derivatives(m, q, qd, x),
+}
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_one_compilation_per_structure(kernel):
+    """New state values, a batch of the same size and a model with other numbers reuse one
+    compiled program; only a new batch size or dtype compiles again."""
+    model = get("double_pendulum", np.float64)
+    traces = []
+
+    def batched(m, q, qd, x):
+        traces.append(1)
+        return jax.vmap(KERNELS[kernel], in_axes=(None, 0, 0, 0))(m, q, qd, x)
+
+    fn = jax.jit(batched)
+    states = [random_state(model, s) for s in range(6)]
+    q, qd, _, x = (np.stack([s[k] for s in states]) for k in range(4))
+    fn(model, q, qd, x)
+    fn(model, q[::-1], qd[::-1], x[::-1])
+    fn(model.replace(mass=1.5 * model.mass, damping=model.damping + 0.1), q, qd, x)
+    assert len(traces) == 1
+    fn(model, q[:3], qd[:3], x[:3])
+    assert len(traces) == 2
