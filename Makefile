@@ -34,7 +34,7 @@ test: $(STAMP_TEST) lint
 
 # The CPU benchmark against Pinocchio and MJX (benchmarks/results/cpu.json, .png, README table).
 bench: $(STAMP_TEST)
-	$(BIN)/python -m benchmarks.run --readme cpu
+	$(BIN)/python -m benchmarks.run --readme cpu --mjx-batches 4096 --mjx-max-batch 256 --mjx-dtypes float32 --derivatives-max-batch 4096
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

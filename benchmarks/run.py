@@ -290,6 +290,10 @@ def run(args) -> list[dict]:
             if "pinocchio" in args.peers:
                 pin_bench = PinocchioBench(robot, model, states, args.threads)
             for kernel in args.kernels:
+                if (kernel.startswith("d_") and args.derivatives_max_batch is not None
+                        and batch > args.derivatives_max_batch):
+                    print(f"(skipping {kernel} at B={batch} > --derivatives-max-batch)")
+                    continue
                 for dtype in args.dtypes:
                     try:
                         c, r = bench_jaxdyn(model, kernel, states, dtype, args.repeats)
@@ -297,8 +301,8 @@ def run(args) -> list[dict]:
                              batch=batch, run_batch=batch, compile_s=c, run_s=r)
                     except Exception as e:  # noqa: BLE001 - e.g. out of device memory
                         failed(rows, "jaxdyn", robot, kernel, dtype, batch, e)
-                    if "mjx" in args.peers and (args.mjx_batches is None
-                                                or batch in args.mjx_batches):
+                    if "mjx" in args.peers and dtype in args.mjx_dtypes and (
+                            args.mjx_batches is None or batch in args.mjx_batches):
                         mb = min(batch, args.mjx_max_batch)
                         try:
                             out = bench_mjx(model, kernel, [x[:mb] for x in states], dtype,
@@ -343,14 +347,14 @@ def ratios(rows: list[dict]) -> list[dict]:
     return out
 
 
-def markdown(rows: list[dict]) -> str:
+def markdown(rows: list[dict], batch: int | None = None) -> str:
     lines = [f"Device: {rows[0]['device']}. Microseconds per state (median of repeats); "
              "x = jaxdyn's speed-up over the peer (Pinocchio: float64, all cores for "
              "ID/FD; MJX: same dtype, batch capped as noted).", "",
              "| robot | kernel | dtype | batch | jaxdyn µs | compile s | Pinocchio µs | x | "
              "MJX µs (batch) | x |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        if r["library"] != "jaxdyn":
+        if r["library"] != "jaxdyn" or (batch is not None and r["batch"] != batch):
             continue
 
         def peer(lib, dt, r=r):
@@ -367,6 +371,40 @@ def markdown(rows: list[dict]) -> str:
         cells += ([f"{x['per_state_us']:.3g} ({x['run_batch']})",
                    f"{x['per_state_us'] / r['per_state_us']:.0f}"] if x else ["-", "-"])
         lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+#: The issue's CPU targets: (kernel, peer, required speed-up over the peer).
+TARGETS = (("inverse_dynamics", "pinocchio", 2.0), ("forward_dynamics", "pinocchio", 2.0),
+           ("mass_matrix", "pinocchio", 2.0), ("d_inverse_dynamics", "pinocchio", 1.0),
+           ("inverse_dynamics", "mjx", 500.0), ("mass_matrix", "mjx", 500.0),
+           ("forward_dynamics", "mjx", 500.0))
+
+
+def targets(rows: list[dict], batch: int, robots=("panda", "talos"),
+            compile_robot: str = "talos", compile_limit_s: float = 3.0) -> str:
+    """The targets of issue 4 with the measured speed-ups (float32 / float64) at ``batch``,
+    and jaxdyn's compile time of ID + M + FD for ``compile_robot``."""
+    got = {(x["robot"], x["kernel"], x["dtype"], x["peer"]): x["speedup"]
+           for x in ratios(rows) if x["batch"] == batch}
+    robots = [r for r in robots if any(k[0] == r for k in got)]
+    if not robots:
+        return ""
+    lines = [f"Targets at batch {batch} (speed-up, float32 / float64; met when >= the target):",
+             "", "| target | " + " | ".join(robots) + " |", "|---|" + "---|" * len(robots)]
+    for kernel, peer, need in TARGETS:
+        cells = []
+        for robot in robots:
+            xs = [got.get((robot, kernel, dt, peer)) for dt in ("float32", "float64")]
+            cells.append(" / ".join("-" if x is None else f"{x:.2f}x" for x in xs))
+        lines.append(f"| {kernel} >= {need:g}x {peer} | " + " | ".join(cells) + " |")
+    for dtype in ("float32", "float64"):
+        c = [r["compile_s"] for r in rows if r["library"] == "jaxdyn"
+             and r["robot"] == compile_robot and r["batch"] == batch and r["dtype"] == dtype
+             and r["kernel"] in ("inverse_dynamics", "mass_matrix", "forward_dynamics")]
+        if len(c) == 3:
+            lines.append(f"| compile ID + M + FD <= {compile_limit_s:g} s ({compile_robot}, "
+                         f"{dtype}) | {sum(c):.2f} s |" + " |" * (len(robots) - 1))
     return "\n".join(lines)
 
 
@@ -431,7 +469,13 @@ def main(argv=None):
     p.add_argument("--mjx-max-batch", default=4096, type=int)
     p.add_argument("--mjx-batches", default=None, type=lambda s: [int(x) for x in s.split(",")],
                    help="batches at which MJX runs (default: all)")
+    p.add_argument("--derivatives-max-batch", default=None, type=int,
+                   help="run the derivative kernels only at batches up to this")
+    p.add_argument("--mjx-dtypes", default="float32,float64", type=lambda s: s.split(","),
+                   help="dtypes at which MJX runs")
     p.add_argument("--repeats", default=5, type=int)
+    p.add_argument("--readme-batch", default=4096, type=int,
+                   help="the batch whose rows go into the README (all rows are printed)")
     p.add_argument("--out", default=None, help="JSON path (default benchmarks/results/"
                                                "<device>.json)")
     p.add_argument("--partial", default=None, help="JSON rewritten after every row")
@@ -446,10 +490,13 @@ def main(argv=None):
     with open(out, "w") as f:
         json.dump({"rows": all_rows, "ratios": ratios(rows), "argv": sys.argv[1:]}, f, indent=1)
     plot(rows, os.path.splitext(out)[0] + ".png")
-    table = markdown(rows)
-    print(table)
+    print(markdown(rows))
+    table = markdown(rows, args.readme_batch)
+    goals = targets(rows, args.readme_batch)
+    print()
+    print(goals)
     if args.readme:
-        update_readme(table, args.readme)
+        update_readme(goals + "\n\n" + table, args.readme)
 
 
 if __name__ == "__main__":

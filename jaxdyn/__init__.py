@@ -8,6 +8,8 @@ from . import robots, spatial
 from .batching import chunked, map_batched
 from .builder import ModelBuilder, ModelError
 from .checks import checked
+from .coriolis import coriolis_matrix
+from .coriolis import mass_matrix_time_derivative
 from .derivatives import forward_dynamics_derivatives
 from .derivatives import inverse_dynamics_derivatives
 from .dynamics import aba
@@ -21,7 +23,21 @@ from .dynamics import inverse_dynamics
 from .dynamics import joint_damping_forces
 from .dynamics import mass_matrix
 from .dynamics import rnea
+from .jacobians import frame_acceleration
+from .jacobians import frame_jacobian
+from .jacobians import frame_velocity
+from .jacobians import jacobian_dot_times_qd
+from .jacobians import point_jacobian
 from .joints import integrate_configuration
+from .lagrangian import christoffel_symbols
+from .lagrangian import euler_lagrange_torques
+from .lagrangian import kinetic_energy
+from .lagrangian import lagrangian
+from .lagrangian import local_chart
+from .lagrangian import potential_energy
+from .operational import acceleration_ellipsoid
+from .operational import end_effector_mass_matrix
+from .operational import mass_ellipsoid
 from .joints import neutral_configuration
 from .joints import random_configuration
 from .kinematics import body_velocities
@@ -41,29 +57,45 @@ __all__ = [
     "ModelBuilder",
     "ModelError",
     "aba",
+    "acceleration_ellipsoid",
     "bias_forces",
     "body_velocities",
     "checked",
+    "christoffel_symbols",
     "chunked",
     "coriolis_forces",
+    "coriolis_matrix",
     "crba",
+    "end_effector_mass_matrix",
+    "euler_lagrange_torques",
     "forward_dynamics",
     "forward_dynamics_cholesky",
     "forward_dynamics_derivatives",
     "forward_kinematics",
-    "from_mujoco",
+    "frame_acceleration",
+    "frame_jacobian",
     "frame_poses",
+    "frame_velocity",
+    "from_mujoco",
     "gravity_forces",
     "integrate_configuration",
     "inverse_dynamics",
     "inverse_dynamics_derivatives",
+    "jacobian_dot_times_qd",
     "joint_damping_forces",
+    "kinetic_energy",
+    "lagrangian",
     "load_mjcf",
     "load_urdf",
     "load_urdf_string",
+    "local_chart",
     "map_batched",
+    "mass_ellipsoid",
     "mass_matrix",
+    "mass_matrix_time_derivative",
     "neutral_configuration",
+    "point_jacobian",
+    "potential_energy",
     "random_configuration",
     "rnea",
     "robots",

@@ -53,13 +53,16 @@ def _gravity_acceleration(model: Model, gravity, dtype):
     return jnp.concatenate([jnp.zeros(3, dtype), -g])
 
 
-def _rnea(model: Model, q, qd, qdd, f_ext=None, gravity=None):
+def body_motion(model: Model, q, qd, qdd, gravity=None):
+    """RNEA's pass 1 (root to leaves): the motion transforms ``X`` (nbodies, 6, 6), padded
+    subspaces ``S`` (nbodies, 6, W), body twists ``v`` and spatial accelerations ``a``
+    (nbodies, 6), body frames. ``a`` includes the uniform field ``-gravity`` (``gravity``:
+    (3,), default the model's; pass zeros for the true accelerations)."""
     layout = joint_layout(model)
     X = motion_transforms(model, q)
     S = motion_subspaces(model, layout).astype(X.dtype)
     vJ, aJ = joint_twists(model, S, qd), joint_twists(model, S, qdd)
 
-    # Pass 1 (root to leaves): body twists v and accelerations a.
     def forward(x, parent):
         X_i, vJ_i, aJ_i = x
         v_parent, a_parent = parent
@@ -69,6 +72,12 @@ def _rnea(model: Model, q, qd, qdd, f_ext=None, gravity=None):
 
     a0 = _gravity_acceleration(model, gravity, X.dtype)
     v, a = tree.forward_pass(model, forward, (X, vJ, aJ), (jnp.zeros_like(a0), a0))
+    return X, S, v, a
+
+
+def _rnea(model: Model, q, qd, qdd, f_ext=None, gravity=None):
+    layout = joint_layout(model)
+    X, S, v, a = body_motion(model, q, qd, qdd, gravity)
 
     # Net wrench on each body (Newton-Euler), then pass 2 (leaves to root): accumulate.
     I = body_inertias(model).astype(X.dtype)

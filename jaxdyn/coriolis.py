@@ -1,0 +1,111 @@
+"""The Coriolis matrix ``C(q, qd)`` (nv, nv) and the time derivative of the mass matrix,
+in O(nv^2) per configuration after O(nbodies) kinematics, without forming Christoffel
+symbols.
+
+With every quantity in one fixed frame (world-aligned, at body 0's origin, as the CRBA),
+``s_k`` the axis of dof ``k`` and ``I_i``, ``v_i`` body ``i``'s spatial inertia and twist:
+
+    M = sum_i J_i^T I_i J_i,  C = sum_i J_i^T (I_i Jdot_i + B_i J_i),
+    B_i = 1/2 (v_i x* I_i - I_i v_i x + (I_i v_i) xbar*),
+
+where ``(f xbar*) v = v x* f`` (Echeandia & Wensing, "Numerical methods to compute the
+Coriolis matrix and Christoffel symbols for rigid-body systems", JCND 2021). In this frame
+column ``k`` of every ``J_i`` that dof ``k`` moves is ``s_k`` and of ``Jdot_i`` it is
+``sdot_k = v_b(k) x s_k``, so, with ``IC``, ``BC`` the subtree sums of ``I`` and ``B``:
+
+    C[j, k] = s_j . (IC_b(k) sdot_k + BC_b(k) s_k)   if b(j) is b(k) or an ancestor,
+    C[j, k] = s_j . (IC_b(j) sdot_k + BC_b(j) s_k)   if b(k) is a strict ancestor of b(j),
+
+and 0 otherwise. This ``C`` satisfies ``C qd = c(q, qd)`` and makes ``Mdot - 2 C``
+skew-symmetric; ``Mdot = C + C^T``. For 1-dof joints it is the Christoffel ``C`` (tests
+check both).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from . import spatial, tree
+from .checks import check_state
+from .dynamics import body_inertias
+from .joints import motion_subspaces
+from .kinematics import (
+    _propagate_velocities,
+    joint_layout,
+    joint_twists,
+    motion_transforms,
+    parent_transforms,
+    world_transforms,
+)
+from .model import Model
+
+_mv, _mm, _T = spatial.matvec, spatial.matmul, spatial.transpose
+
+
+def _crm(v):
+    """``v x`` as a 6x6 matrix (motion cross product)."""
+    w, u = spatial.skew(v[:3]), spatial.skew(v[3:])
+    return jnp.block([[w, jnp.zeros_like(w)], [u, w]])
+
+
+def _bar_crf(f):
+    """``f xbar*``: the 6x6 matrix with ``(f xbar*) v = v x* f``."""
+    n, fl = spatial.skew(f[:3]), spatial.skew(f[3:])
+    return -jnp.block([[n, fl], [fl, jnp.zeros_like(fl)]])
+
+
+def _coriolis_operator(I, v):
+    """``B = 1/2 (v x* I - I v x + (I v) xbar*)`` (6, 6) of one body (any fixed frame)."""
+    vx = _crm(v)
+    return 0.5 * (_mm(-_T(vx), I) - _mm(I, vx) + _bar_crf(_mv(I, v)))
+
+
+@jax.jit
+def coriolis_matrix(model: Model, q, qd):
+    """Coriolis and centripetal matrix ``C(q, qd)`` (nv, nv): ``C qd = c(q, qd)`` (the
+    ``coriolis_forces``) and ``Mdot - 2 C`` is skew-symmetric (module notes for the
+    algorithm)."""
+    q, qd = check_state(model, q=q, qd=qd)
+    layout = joint_layout(model)
+    R, p = parent_transforms(model, q)
+    Rw, pw = world_transforms(model, (R, p))
+    X_ref_body = (Rw, pw - pw[0])
+    dtype = R.dtype
+
+    S = motion_subspaces(model, layout).astype(dtype)
+    v_body = _propagate_velocities(model, motion_transforms(model, q), joint_twists(model, S, qd))
+    v = jax.vmap(spatial.motion_to_parent)(X_ref_body, v_body)  # (nbodies, 6), fixed frame
+    I = jax.vmap(spatial.inertia_to_parent)(X_ref_body, body_inertias(model).astype(dtype))
+    B = jax.vmap(_coriolis_operator)(I, v)
+    A = tree.ancestor_mask(model)
+    mask = jnp.asarray(A, dtype)
+    IC = jnp.einsum("ij,jkl->ikl", mask, I)
+    BC = jnp.einsum("ij,jkl->ikl", mask, B)
+
+    to_ref = jax.vmap(jax.vmap(spatial.motion_to_parent, in_axes=(None, 1), out_axes=1))
+    Sw = to_ref(X_ref_body, S)  # (nbodies, 6, W)
+    Sdot = jax.vmap(jax.vmap(spatial.cross_motion, in_axes=(None, 1), out_axes=1))(v, Sw)
+    flat = lambda Y: Y.transpose(0, 2, 1).reshape(-1, 6)[layout.dof_flat]  # (nv, 6)
+    s, sdot = flat(Sw), flat(Sdot)
+    b = layout.dof_body
+    IC_d, BC_d = IC[b], BC[b]  # (nv, 6, 6): the subtree of each dof's body
+
+    F = _mv(IC_d, sdot) + _mv(BC_d, s)  # column k of the upper part
+    upper = s @ F.T  # [j, k] = s_j . F_k
+    P, Q = _mv(IC_d, s), _mv(_T(BC_d), s)  # row j of the lower part
+    lower = P @ sdot.T + Q @ s.T  # [j, k] = P_j . sdot_k + Q_j . s_k
+
+    keep_upper = A[b][:, b]  # b(j) is b(k) or an ancestor of it
+    keep_lower = A[b][:, b].T & (b[:, None] != b[None, :])
+    return jnp.where(keep_upper, upper, jnp.where(keep_lower, lower, 0.0))
+
+
+@jax.jit
+def mass_matrix_time_derivative(model: Model, q, qd):
+    """``d/dt M(q)`` (nv, nv) along the velocity ``qd``: ``C + C^T``."""
+    C = coriolis_matrix(model, q, qd)
+    return C + C.T
+
+
+__all__ = ["coriolis_matrix", "mass_matrix_time_derivative"]
