@@ -20,4 +20,7 @@ PY
 if [ "${TRAVERSAL:-}" != "" ]; then
   python -m benchmarks.traversal $TRAVERSAL --out "$OUT/traversal_gpu.json" 2>&1 | grep -v "warp"
 fi
+if [ "${PRODUCTS:-}" != "" ]; then
+  python -m benchmarks.products $PRODUCTS --out "$OUT/products_gpu.json" 2>&1 | grep -v "warp"
+fi
 python -m benchmarks.run "$@" --partial "$OUT/gpu_partial.json" --out "$OUT/gpu.json" 2>&1 | grep -v "warp"

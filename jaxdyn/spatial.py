@@ -33,12 +33,31 @@ _PREV = (2, 0, 1)
 # --------------------------------------------------------------------------------------------
 # Small matrix products. XLA's CPU backend runs a batched dot of tiny matrices (3x3, 6x6) far
 # slower than the same arithmetic written as k multiply-adds of columns, which it fuses into one
-# loop over the batch (benchmarks/NOTES.md: a batch of 6x6 X^T I X, 230 ms -> 10 ms). Every
-# kernel's per-body products go through these two functions.
+# loop over the batch (benchmarks/NOTES.md: a batch of 6x6 X^T I X, 230 ms -> 10 ms); on GPUs
+# the dot is faster. Every kernel's per-body products go through these two functions.
+
+
+#: ``"columns"`` or ``"dot"`` (jnp.matmul/einsum), read at trace time; ``None``: the
+#: backend's choice in ``BACKEND_PRODUCTS``, measured by ``benchmarks/products.py``
+#: (benchmarks/NOTES.md): columns on the CPU (batched 6x6 X^T I X 23x faster than XLA's dot),
+#: dot on GPUs (H100: Talos FD 0.090 against 0.119 µs/state with columns, B = 2^20).
+PRODUCTS = None
+BACKEND_PRODUCTS = {"cpu": "columns"}
+
+
+def products() -> str:
+    """How small products are written now: ``PRODUCTS`` if set, else the backend's."""
+    if PRODUCTS is not None:
+        return PRODUCTS
+    import jax
+
+    return BACKEND_PRODUCTS.get(jax.default_backend(), "dot")
 
 
 def matvec(A, x):
     """``A @ x`` over the last axes: A (..., n, k), x (..., k) -> (..., n)."""
+    if products() == "dot":
+        return jnp.einsum("...ij,...j->...i", A, x)
     out = A[..., :, 0] * x[..., None, 0]
     for k in range(1, A.shape[-1]):
         out = out + A[..., :, k] * x[..., None, k]
@@ -47,6 +66,8 @@ def matvec(A, x):
 
 def matmul(A, B):
     """``A @ B`` over the last two axes: A (..., n, k), B (..., k, m) -> (..., n, m)."""
+    if products() == "dot":
+        return jnp.matmul(A, B)
     out = A[..., :, 0, None] * B[..., None, 0, :]
     for k in range(1, A.shape[-1]):
         out = out + A[..., :, k, None] * B[..., None, k, :]
