@@ -23,7 +23,7 @@ demo: $(STAMP_CORE)
 	$(BIN)/python -m jaxdyn demo
 
 lint: $(STAMP_TEST)
-	$(BIN)/ruff check jaxdyn tests benchmarks
+	$(BIN)/ruff check jaxdyn tests benchmarks examples
 
 # Two workers (the CI machine has 2 cores); each test module stays on one worker so that its
 # compiled kernels are shared (conftest.py), the corpus' robots spread over both.

@@ -66,6 +66,9 @@ def forward_dynamics_derivatives(model: Model, q, qd, tau, f_ext=None):
     f_ext = check_external_forces(model, f_ext)
     qdd = forward_dynamics(model, q, qd, tau, f_ext)
     dtau_dq, dtau_dqd = _rnea_partials(model, q, qd, qdd, f_ext)
-    chol = jsl.cho_factor(mass_matrix(model, q))
-    Minv = jsl.cho_solve(chol, jnp.eye(model.nv, dtype=qdd.dtype))
-    return -(Minv @ dtau_dq), -(Minv @ dtau_dqd), Minv
+    # One solve for all three right-hand sides. (Three separate cho_solve calls deadlocked
+    # XLA's CPU runtime under vmap at B = 4096 for Solo12: jax 0.10.2, benchmarks/NOTES.md.)
+    nv = model.nv
+    rhs = jnp.concatenate([-dtau_dq, -dtau_dqd, jnp.eye(nv, dtype=qdd.dtype)], axis=1)
+    out = jsl.cho_solve(jsl.cho_factor(mass_matrix(model, q)), rhs)
+    return out[:, :nv], out[:, nv:2 * nv], out[:, 2 * nv:]

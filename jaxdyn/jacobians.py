@@ -42,7 +42,7 @@ def _resolve(model: Model, target: str):
     if target in model.frame_names:
         k = model.frame_names.index(target)
         return model.frame_bodies[k], model.frame_rotation[k], model.frame_translation[k]
-    raise ModelError(f"{model.source}: no body or frame named {target!r}; bodies: "
+    raise ModelError(f"no body or frame named {target!r}; bodies: "
                      f"{list(model.body_names)}; frames: {list(model.frame_names)}")
 
 

@@ -1,10 +1,6 @@
-"""Newton-Euler (RNEA/CRBA) against the Lagrangian computed by autodiff.
-
-The Lagrangian is assembled independently of the recursions: kinetic energy from body
-twists, K = sum_i 1/2 V_i^T I_i V_i (+ armature), potential energy from the heights of the
-centres of mass, P = -sum_i m_i g . c_i. Joints with quaternions are handled in a local chart
-q(delta) = integrate_configuration(q0, delta), where delta lives in the velocity space.
-"""
+"""Newton-Euler (RNEA/CRBA) against the Lagrangian computed by autodiff
+(jaxdyn.lagrange: energies from body twists and centres of mass, Euler-Lagrange torques in a
+local chart), and the energies against the seed's closed forms."""
 
 import jax
 import jax.numpy as jnp
@@ -14,71 +10,16 @@ from conftest import assert_close
 from models import get, random_state
 
 import jaxdyn
-from jaxdyn import spatial
+from jaxdyn.lagrange import velocity_from_qdot
 
 # Every joint type (free, revolute, continuous, prismatic, ball, folded fixed) and the seed's
 # arm; fixed-base trees are covered by the other reference tests.
 MODELS = ("planar_2r", "mixed_tree")
 
 
-def kinetic_energy(model, q, qd):
-    V = jaxdyn.body_velocities(model, q, qd)
-    K = 0.5 * jnp.sum(model.armature * qd**2)
-    for i in range(model.nbodies):
-        I = spatial.spatial_inertia(model.mass[i], model.com[i], model.inertia[i])
-        K = K + 0.5 * V[i] @ I @ V[i]
-    return K
-
-
-def potential_energy(model, q):
-    R, p = jaxdyn.forward_kinematics(model, q)
-    c_world = jnp.einsum("bij,bj->bi", R, model.com) + p
-    return -jnp.sum(model.mass * (c_world @ model.gravity))
-
-
-def velocity_from_qdot(model, q, qdot):
-    """Map d/dt q (nq,) to the velocity qd (nv,) (body angular velocity for quaternions)."""
-    parts = []
-    for i, jt in enumerate(model.joint_types):
-        qi, dqi = q[model.q_slice(i)], qdot[model.q_slice(i)]
-        if jt == "ball":
-            conj = qi * jnp.array([1.0, -1.0, -1.0, -1.0], qi.dtype)
-            parts.append(2.0 * spatial.quat_multiply(conj, dqi)[1:] / jnp.dot(qi, qi))
-        elif jt == "free":
-            quat, dquat = qi[3:7], dqi[3:7]
-            conj = quat * jnp.array([1.0, -1.0, -1.0, -1.0], qi.dtype)
-            w = 2.0 * spatial.quat_multiply(conj, dquat)[1:] / jnp.dot(quat, quat)
-            v = spatial.quat_to_matrix(quat).T @ dqi[0:3]
-            parts.append(jnp.concatenate([w, v]))
-        else:
-            parts.append(dqi)
-    return jnp.concatenate(parts)
-
-
-def euler_lagrange_torques(model, q0, qd, qdd):
-    """tau = d/dt dL/d(delta_dot) - dL/d(delta) at delta = 0, for the chart state matching
-    (q0, qd, qdd)."""
-
-    def chart(delta):
-        return jaxdyn.integrate_configuration(model, q0, delta, 1.0)
-
-    def velocity(delta, delta_dot):
-        q, qdot = jax.jvp(chart, (delta,), (delta_dot,))
-        return velocity_from_qdot(model, q, qdot)
-
-    def lagrangian(delta, delta_dot):
-        q = chart(delta)
-        return kinetic_energy(model, q, velocity(delta, delta_dot)) - potential_energy(model, q)
-
-    zero = jnp.zeros(model.nv, qd.dtype)
-    # At delta = 0 the chart velocity equals qd (d chart/d delta = identity in body terms).
-    delta_dot = qd
-    # qdd = d/dt velocity(delta, delta_dot): solve for delta_ddot.
-    _, vel_dot_from_delta = jax.jvp(lambda d: velocity(d, delta_dot), (zero,), (delta_dot,))
-    delta_ddot = qdd - vel_dot_from_delta  # d velocity / d delta_dot = identity at 0
-    dL_ddot = jax.grad(lagrangian, argnums=1)
-    _, ddt = jax.jvp(dL_ddot, (zero, delta_dot), (delta_dot, delta_ddot))
-    return ddt - jax.grad(lagrangian, argnums=0)(zero, delta_dot)
+kinetic_energy = jaxdyn.kinetic_energy
+potential_energy = jaxdyn.potential_energy
+euler_lagrange_torques = jaxdyn.euler_lagrange_torques
 
 
 def _both_sides(model, q, qd, qdd):
@@ -113,3 +54,34 @@ def test_gravity_is_gradient_of_potential_energy(name, dtype):
     q = jnp.asarray(random_state(model, 4)[0], dtype)
     assert_close(jaxdyn.gravity_forces(model, q), jax.grad(potential_energy, argnums=1)(model, q),
                  dtype, what=f"{name} g vs dP/dq")
+
+
+def test_energies_match_the_seed_closed_forms(dtype):
+    """K = K1 + K2 and P = P1 + P2 of the seed's section 8.1.1 (point masses at link ends)."""
+    m1, m2, L1, L2, g = 1.3, 0.8, 1.1, 0.7, 9.81
+    model = jaxdyn.robots.planar_2r(m1, m2, L1, L2, g=g, dtype=dtype)
+    for t1, t2, d1, d2 in np.random.default_rng(0).uniform(-2, 2, size=(4, 4)):
+        K = (0.5 * m1 * L1**2 * d1**2 + 0.5 * m2 * ((L1**2 + L2**2 + 2 * L1 * L2 * np.cos(t2))
+             * d1**2 + 2 * (L2**2 + L1 * L2 * np.cos(t2)) * d1 * d2 + L2**2 * d2**2))
+        P = m1 * g * L1 * np.sin(t1) + m2 * g * (L1 * np.sin(t1) + L2 * np.sin(t1 + t2))
+        q, qd = np.array([t1, t2], dtype), np.array([d1, d2], dtype)
+        assert_close(jaxdyn.kinetic_energy(model, q, qd), K, dtype, what="K")
+        assert_close(jaxdyn.potential_energy(model, q), P, dtype, what="P")
+        assert_close(jaxdyn.lagrangian(model, q, qd), K - P, dtype, what="L")
+
+
+def test_chart_has_no_velocity_product_term():
+    """In jaxdyn.local_chart a trajectory through delta = 0 has velocity delta_dot and
+    acceleration delta_ddot (no term quadratic in delta_dot), for every joint type: what makes
+    the Christoffel symbols in the chart those of the model's velocities."""
+    model = get("mixed_tree", np.float64)
+    q, qd, _, _ = random_state(model, 1)
+
+    def velocity(delta, delta_dot):
+        qq, qdot = jax.jvp(lambda d: jaxdyn.local_chart(model, q, d), (delta,), (delta_dot,))
+        return velocity_from_qdot(model, qq, qdot)
+
+    zero = np.zeros(model.nv)
+    np.testing.assert_allclose(velocity(zero, qd), qd, atol=1e-12)
+    _, accel = jax.jvp(lambda d: velocity(d, qd), (zero,), (qd,))
+    np.testing.assert_allclose(accel, 0.0, atol=1e-12)

@@ -142,7 +142,8 @@ def christoffel_symbols(model: Model, q):
     def M_chart(delta):
         # M in the chart's coordinates: J^T M(q(delta)) J, with J = d velocity / d delta_dot.
         J = jax.jacfwd(lambda dd: velocity(delta, dd))(jnp.zeros_like(delta))
-        return J.T @ mass_matrix(model, local_chart(model, q, delta)) @ J
+        Mc = J.T @ mass_matrix(model, local_chart(model, q, delta)) @ J
+        return 0.5 * (Mc + Mc.T)  # exactly symmetric, so that Gamma_ijk == Gamma_ikj exactly
 
     zero = jnp.zeros(model.nv, jnp.result_type(q, model.dtype))
     dM = jax.jacfwd(M_chart)(zero)  # dM[i, j, k] = dM_ij / d delta_k

@@ -1,0 +1,37 @@
+"""The examples run end to end in their quick mode (make test), and their numbers are the
+reference text's."""
+
+import importlib.util
+import os
+
+import numpy as np
+import pytest
+
+EXAMPLES = os.path.join(os.path.dirname(__file__), os.pardir, "examples")
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(name, os.path.join(EXAMPLES, f"{name}.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_seed_2r(tmp_path):
+    pytest.importorskip("matplotlib")
+    out, paths = _load("seed_2r").main(["--quick", "--out", str(tmp_path)])
+    for path in paths:
+        assert os.path.getsize(path) > 1000, path
+    f = out["fig8_2"]  # L1 = L2 = 1, qd = (1, 1)
+    np.testing.assert_allclose(f["a_cent1"], [-1.0, -1.0], atol=1e-12)
+    np.testing.assert_allclose(f["a_cent2"], [0.0, -1.0], atol=1e-12)
+    np.testing.assert_allclose(f["a_cor"], [0.0, -2.0], atol=1e-12)
+    right = out["(0, 90 deg)"]
+    np.testing.assert_allclose(right["M"], [[3.0, 1.0], [1.0, 1.0]], atol=1e-12)
+    np.testing.assert_allclose(right["mass_semi_axes"], [2 - np.sqrt(2), 2 + np.sqrt(2)],
+                               atol=1e-12)
+    np.testing.assert_allclose(right["Lambda"], np.diag([1.0, 2.0]), atol=1e-12)  # m2; m1 + m2
+    obtuse = out["(0, 150 deg)"]
+    np.testing.assert_allclose(obtuse["accel_of_unit_fx"], [0.4, 0.35], atol=0.005)  # fig. 8.4
+    np.testing.assert_allclose(obtuse["acceleration_semi_axes"],
+                               1.0 / obtuse["mass_semi_axes"], rtol=1e-12)
