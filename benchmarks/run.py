@@ -424,7 +424,7 @@ def plot(rows: list[dict], path: str):
             ax = axes[i][j]
             for lib in ("jaxdyn", "pinocchio", "mjx"):
                 for dtype in sorted({r["dtype"] for r in rows}):
-                    pts = sorted((r["batch"], r["states_per_s"]) for r in rows
+                    pts = sorted((r["run_batch"], r["states_per_s"]) for r in rows
                                  if r["library"] == lib and r["robot"] == robot
                                  and r["kernel"] == kernel and r["dtype"] == dtype)
                     if pts:

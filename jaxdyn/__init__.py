@@ -23,6 +23,12 @@ from .dynamics import inverse_dynamics
 from .dynamics import joint_damping_forces
 from .dynamics import mass_matrix
 from .dynamics import rnea
+from .inertial import from_log_cholesky
+from .inertial import inertial_parameters
+from .inertial import is_physically_consistent
+from .inertial import pseudo_inertia
+from .inertial import to_log_cholesky
+from .inertial import with_inertial_parameters
 from .jacobians import frame_acceleration
 from .jacobians import frame_jacobian
 from .jacobians import frame_velocity
@@ -36,6 +42,9 @@ from .lagrange import lagrangian
 from .lagrange import local_chart
 from .lagrange import potential_energy
 from .operational import acceleration_ellipsoid
+from .regression import base_parameters
+from .regression import parameter_vector
+from .regression import regressor
 from .operational import end_effector_mass_matrix
 from .operational import mass_ellipsoid
 from .joints import neutral_configuration
@@ -58,6 +67,7 @@ __all__ = [
     "ModelError",
     "aba",
     "acceleration_ellipsoid",
+    "base_parameters",
     "bias_forces",
     "body_velocities",
     "checked",
@@ -76,11 +86,14 @@ __all__ = [
     "frame_jacobian",
     "frame_poses",
     "frame_velocity",
+    "from_log_cholesky",
     "from_mujoco",
     "gravity_forces",
+    "inertial_parameters",
     "integrate_configuration",
     "inverse_dynamics",
     "inverse_dynamics_derivatives",
+    "is_physically_consistent",
     "jacobian_dot_times_qd",
     "joint_damping_forces",
     "kinetic_energy",
@@ -94,11 +107,16 @@ __all__ = [
     "mass_matrix",
     "mass_matrix_time_derivative",
     "neutral_configuration",
+    "parameter_vector",
     "point_jacobian",
     "potential_energy",
+    "pseudo_inertia",
     "random_configuration",
+    "regressor",
     "rnea",
     "robots",
     "spatial",
+    "to_log_cholesky",
     "to_mjcf",
+    "with_inertial_parameters",
 ]

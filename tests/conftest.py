@@ -14,6 +14,14 @@ import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
+import jaxdyn  # noqa: E402
+
+# The suite is compile-bound, and the CPU's column-sum products (spatial.BACKEND_PRODUCTS)
+# compile ~1.5x slower than XLA dots. Tests therefore trace with dots; test_products.py checks
+# that every kernel gives the same numbers with columns (JAXDYN_TEST_PRODUCTS=columns runs
+# the whole suite with them).
+jaxdyn.spatial.PRODUCTS = os.environ.get("JAXDYN_TEST_PRODUCTS", "dot")
+
 #: Relative tolerances per dtype for comparisons with references.
 RTOL = {np.float64: 1e-10, np.float32: 1e-4}
 

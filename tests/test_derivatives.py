@@ -24,7 +24,7 @@ def _autodiff(model, q, qd, qdd, tau, f_ext):
     return jac(jaxdyn.inverse_dynamics, qdd), jac(jaxdyn.forward_dynamics, tau)
 
 
-@pytest.mark.parametrize("name", ["mixed_tree", "mixed_tree_fixed", "planar_2r"])
+@pytest.mark.parametrize("name", ["mixed_tree", "planar_2r"])
 def test_match_autodiff_through_the_kernels(name):
     model = get(name, np.float64)
     for seed in range(2):

@@ -35,3 +35,18 @@ def test_seed_2r(tmp_path):
     np.testing.assert_allclose(obtuse["accel_of_unit_fx"], [0.4, 0.35], atol=0.005)  # fig. 8.4
     np.testing.assert_allclose(obtuse["acceleration_semi_axes"],
                                1.0 / obtuse["mass_semi_axes"], rtol=1e-12)
+
+
+def test_sysid(tmp_path):
+    """Quick mode: least squares reaches the noise level on held-out trajectories; gradient
+    descent from +-30 % parameters lowers the held-out error and stays consistent."""
+    pytest.importorskip("optax")
+    pytest.importorskip("matplotlib")
+    r, paths = _load("sysid").main(["--quick", "--out", str(tmp_path)])
+    for path in paths:
+        assert os.path.getsize(path) > 1000, path
+    assert r["ls_heldout_rmse"] < 1.2 * r["noise"]  # the noise level
+    assert r["ls_heldout_rmse_vs_true"] < 0.5 * r["noise"]
+    assert r["gd_heldout_rmse"] < 0.5 * r["initial_heldout_rmse"]
+    assert r["loss_last"] < 0.5 * r["loss_first"]
+    assert r["gd_consistent"]

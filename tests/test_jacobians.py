@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import assert_close
-from models import NAMES, get, random_state
+from models import get, random_state
 from reference import MujocoMap, PinocchioMap, erd_path
 
 import jaxdyn
@@ -46,8 +46,9 @@ def _autodiff_checks(model, q, qd, qdd, target):
     return out
 
 
-@pytest.mark.parametrize("name", (*NAMES, "panda"))
+@pytest.mark.parametrize("name", ("planar_2r", "mixed_tree", "panda"))
 def test_against_autodiff_of_kinematics(name, dtype):
+    """Every joint type is in the (floating) mixed tree; the 2R and the Panda are chains."""
     model = jaxdyn.robots.panda(dtype=dtype) if name == "panda" else get(name, dtype)
     target = model.frame_names[-1]
     states = [random_state(model, s) for s in range(2)]

@@ -1,0 +1,150 @@
+"""Inertial parameters, the regressor, base parameters and the log-Cholesky
+parameterisation (jaxdyn.inertial, jaxdyn.regression)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import assert_close
+from models import NAMES, get, random_state
+
+import jaxdyn
+from jaxdyn import inertial
+
+ROBOTS = (*NAMES, "panda")
+
+
+def _model(name, dtype):
+    if name == "panda":
+        return jaxdyn.robots.panda(dtype, armature=0.2, damping=0.5)
+    return get(name, dtype)
+
+
+def _checks(model, q, qd, qdd, coulomb):
+    pi = jaxdyn.inertial_parameters(model)
+    Y = jaxdyn.regressor(model, q, qd, qdd)
+    p = jaxdyn.parameter_vector(model, coulomb)
+    n_id = 10 * model.nbodies + model.nv
+    dtau_dpi = jax.jacfwd(lambda pi: jaxdyn.inverse_dynamics(
+        jaxdyn.with_inertial_parameters(model, pi), q, qd, qdd))(pi)
+    return {"Y_id": Y[:, :n_id] @ p[:n_id], "id": jaxdyn.inverse_dynamics(model, q, qd, qdd),
+            "Y_full": Y @ p, "Y_bodies": Y[:, :10 * model.nbodies],
+            "full": jaxdyn.inverse_dynamics(model, q, qd, qdd) + model.damping * qd
+            + coulomb * jnp.sign(qd),
+            "dtau_dpi": dtau_dpi.reshape(model.nv, -1)}
+
+
+_batched = jax.jit(jax.vmap(_checks, in_axes=(None, 0, 0, 0, None)))
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_regressor_reproduces_inverse_dynamics(name, dtype):
+    """Y pi == inverse_dynamics (armature included), Y p == ID + viscous + Coulomb friction,
+    and d tau / d pi by autodiff == Y's body columns."""
+    model = _model(name, dtype)
+    states = [random_state(model, s) for s in range(3)]
+    q, qd, qdd = (jnp.asarray(np.stack([s[k] for s in states]), dtype) for k in range(3))
+    coulomb = jnp.linspace(0.1, 0.5, model.nv).astype(dtype)
+    out = _batched(model, q, qd, qdd, coulomb)
+    rtol = 1e-10 if dtype == np.float64 else 2e-5
+    for b in range(len(states)):
+        assert_close(out["Y_id"][b], out["id"][b], dtype, rtol=rtol, what=f"{name} Y pi")
+        assert_close(out["Y_full"][b], out["full"][b], dtype, rtol=rtol,
+                     what=f"{name} Y p with friction")
+        assert_close(out["Y_bodies"][b], out["dtau_dpi"][b], dtype, rtol=rtol,
+                     what=f"{name} Y == d tau / d pi")
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_inertial_parameters_round_trip(name, dtype):
+    model = _model(name, dtype)
+    pi = jaxdyn.inertial_parameters(model)
+    assert pi.shape == (model.nbodies, 10) and pi.dtype == dtype
+    back = jaxdyn.with_inertial_parameters(model, pi)
+    tol = 1e-14 if dtype == np.float64 else 1e-6
+    for field in ("mass", "com", "inertia"):
+        np.testing.assert_allclose(getattr(back, field), getattr(model, field), atol=tol,
+                                   err_msg=field)
+    np.testing.assert_allclose(jaxdyn.inertial_parameters(back), pi, atol=tol)
+
+
+def test_with_inertial_parameters_checks_shape():
+    model = get("planar_2r")
+    with pytest.raises(ValueError, match=r"pi must have shape \(2, 10\)"):
+        jaxdyn.with_inertial_parameters(model, np.zeros((3, 10)))
+
+
+def test_base_parameters():
+    """W @ p == W_b @ (B p) for any p, on states that did not choose the base."""
+    model = _model("mixed_tree", np.float64)
+    Yfn = jax.jit(jax.vmap(jaxdyn.regressor, in_axes=(None, 0, 0, 0)))
+
+    def stacked(seeds):
+        s = [random_state(model, k) for k in seeds]
+        q, qd, qdd = (np.stack([x[i] for x in s]) for i in range(3))
+        Y = np.asarray(Yfn(model, q, qd, qdd))
+        return Y.reshape(-1, Y.shape[-1])
+
+    base = jaxdyn.base_parameters(stacked(range(40)))
+    W = stacked(range(100, 120))
+    assert 0 < base.rank < W.shape[1]
+    assert np.linalg.matrix_rank(base.columns(W)) == base.rank  # the base columns: independent
+    for p in np.random.default_rng(0).normal(size=(5, W.shape[1])):
+        np.testing.assert_allclose(W @ p, base.columns(W) @ base.base(p), atol=1e-9)
+
+
+def test_noise_free_identification_recovers_base_parameters():
+    """Least squares on noise-free torques of Fourier trajectories recovers the Panda's base
+    parameters (inertial, armature, viscous and Coulomb friction) to 1e-6 relative."""
+    import importlib.util
+    import os
+
+    spec = importlib.util.spec_from_file_location(
+        "sysid", os.path.join(os.path.dirname(__file__), os.pardir, "examples", "sysid.py"))
+    sysid = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sysid)
+    model, coulomb = sysid.true_robot()
+    traj = sysid.fourier_trajectories(jax.random.PRNGKey(1), 6, 60, model.nv,
+                                      centre=jnp.asarray(jaxdyn.neutral_configuration(model)))
+    tau_true, _ = sysid.measure(model, coulomb, *traj, jax.random.PRNGKey(2))
+    W = sysid.stacked_regressor(model, *traj)
+    base = jaxdyn.base_parameters(W)
+    beta_true = base.base(np.asarray(jaxdyn.parameter_vector(model, coulomb)))
+    beta = sysid.least_squares(W, tau_true, base)
+    assert np.linalg.norm(beta - beta_true) / np.linalg.norm(beta_true) < 1e-6
+
+
+def test_log_cholesky(dtype):
+    """Every real theta gives a physically consistent body and comes back; every consistent
+    body (the mixed tree's) round-trips."""
+    thetas = np.random.default_rng(0).normal(size=(20, 10)).astype(dtype)
+    pis = jaxdyn.from_log_cholesky(thetas)
+    for pi in np.asarray(pis, np.float64):
+        assert jaxdyn.is_physically_consistent(pi).ok
+    tol = 1e-10 if dtype == np.float64 else 2e-3
+    np.testing.assert_allclose(jaxdyn.to_log_cholesky(pis), thetas, atol=tol)
+    pi = jaxdyn.inertial_parameters(get("mixed_tree", dtype))
+    np.testing.assert_allclose(jaxdyn.from_log_cholesky(jaxdyn.to_log_cholesky(pi)), pi,
+                               rtol=1e-10 if dtype == np.float64 else 1e-4, atol=1e-6)
+    # The pseudo-inertia is positive definite exactly for these.
+    assert np.all(np.linalg.eigvalsh(np.asarray(jax.vmap(inertial.pseudo_inertia)(pis),
+                                                np.float64)) > 0)
+
+
+def test_consistency_report_names_the_failure():
+    good = np.asarray(jaxdyn.inertial_parameters(get("mixed_tree")))[0]
+    report = jaxdyn.is_physically_consistent(good)
+    assert report.ok and report.failures == ()
+    negative = good.copy()
+    negative[0] = -1.0
+    r = jaxdyn.is_physically_consistent(negative)
+    assert not r.ok and not r.positive_mass and "mass -1 is not positive" in r.failures[0]
+    # A rod whose moments break I1 + I2 >= I3: I_c = diag(1, 1, 3) (positive definite).
+    rod = np.asarray(inertial.body_parameters(jnp.float64(1.0), jnp.zeros(3),
+                                              jnp.diag(jnp.array([1.0, 1.0, 3.0]))))
+    r = jaxdyn.is_physically_consistent(rod)
+    assert r.inertia_positive_definite and not r.triangle_inequalities and not r.ok
+    assert any("triangle inequality fails" in f for f in r.failures)
+    assert not r.pseudo_inertia_positive_definite
+    with pytest.raises(ValueError, match=r"shape \(10,\)"):
+        jaxdyn.is_physically_consistent(np.zeros(9))

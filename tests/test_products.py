@@ -1,0 +1,48 @@
+"""The two ways of writing small products (spatial.PRODUCTS: "columns", the CPU default, and
+"dot", the GPU default and what the rest of the suite traces with) give the same numbers for
+every kernel."""
+
+import jax
+import numpy as np
+import pytest
+from conftest import assert_close
+from models import get, random_state
+
+import jaxdyn
+from jaxdyn import spatial
+
+
+def _everything(model, q, qd, qdd, tau):
+    target = model.frame_names[-1]
+    return {
+        "inverse_dynamics": jaxdyn.inverse_dynamics(model, q, qd, qdd),
+        "mass_matrix": jaxdyn.mass_matrix(model, q),
+        "forward_dynamics": jaxdyn.forward_dynamics(model, q, qd, tau),
+        "bias_forces": jaxdyn.bias_forces(model, q, qd),
+        "coriolis_matrix": jaxdyn.coriolis_matrix(model, q, qd),
+        "regressor": jaxdyn.regressor(model, q, qd, qdd),
+        "frame_jacobian": jaxdyn.frame_jacobian(model, q, target),
+        "frame_acceleration": jaxdyn.frame_acceleration(model, q, qd, qdd, target),
+        "forward_kinematics": jaxdyn.forward_kinematics(model, q)[0],
+        "inverse_dynamics_derivatives": jaxdyn.inverse_dynamics_derivatives(model, q, qd,
+                                                                            qdd)[0],
+    }
+
+
+@pytest.mark.parametrize("name", ["mixed_tree", "panda"])
+def test_columns_equal_dots(name, dtype):
+    model = jaxdyn.robots.panda(dtype) if name == "panda" else get(name, dtype)
+    state = [np.asarray(x, dtype) for x in random_state(model, 2)]
+    results = {}
+    old = spatial.PRODUCTS
+    try:
+        for products in ("columns", "dot"):
+            spatial.PRODUCTS = products
+            jax.clear_caches()  # the choice is read at trace time
+            results[products] = jax.jit(_everything)(model, *state)
+    finally:
+        spatial.PRODUCTS = old
+        jax.clear_caches()
+    for key, value in results["columns"].items():
+        assert_close(value, results["dot"][key], dtype,
+                     rtol=1e-12 if dtype == np.float64 else 2e-6, what=key)
