@@ -110,6 +110,14 @@ class BaseParameters(NamedTuple):
         """The base regressor ``W[..., independent]``."""
         return np.asarray(W)[..., self.independent]
 
+    def full(self, beta):
+        """A parameter vector (p,) with these base parameters: ``beta`` on the base columns,
+        0 elsewhere (``base(full(beta)) == beta``; it predicts the same torques as any other
+        vector with the same ``beta``)."""
+        p = np.zeros(self.projection.shape[1])
+        p[self.independent] = np.asarray(beta)
+        return p
+
 
 def base_parameters(W, rtol: float = 1e-8) -> BaseParameters:
     """Base parameters from a stacked regressor ``W`` (N, p) of many random states, by QR with

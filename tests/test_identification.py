@@ -91,6 +91,9 @@ def test_base_parameters():
     assert np.linalg.matrix_rank(base.columns(W)) == base.rank  # the base columns: independent
     for p in np.random.default_rng(0).normal(size=(5, W.shape[1])):
         np.testing.assert_allclose(W @ p, base.columns(W) @ base.base(p), atol=1e-9)
+        back = base.full(base.base(p))  # the mapping back: same base parameters, same torques
+        np.testing.assert_allclose(base.base(back), base.base(p), atol=1e-12)
+        np.testing.assert_allclose(W @ back, W @ p, atol=1e-9)
 
 
 def test_noise_free_identification_recovers_base_parameters():
