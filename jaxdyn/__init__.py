@@ -34,6 +34,11 @@ from .jacobians import frame_jacobian
 from .jacobians import frame_velocity
 from .jacobians import jacobian_dot_times_qd
 from .jacobians import point_jacobian
+from .integrators import euler_torques
+from .integrators import rollout
+from .integrators import step
+from .integrators import trajectory_inverse_dynamics
+from .joints import difference_configuration
 from .joints import integrate_configuration
 from .lagrange import christoffel_symbols
 from .lagrange import euler_lagrange_torques
@@ -77,7 +82,9 @@ __all__ = [
     "coriolis_matrix",
     "crba",
     "end_effector_mass_matrix",
+    "difference_configuration",
     "euler_lagrange_torques",
+    "euler_torques",
     "forward_dynamics",
     "forward_dynamics_cholesky",
     "forward_dynamics_derivatives",
@@ -115,8 +122,11 @@ __all__ = [
     "regressor",
     "rnea",
     "robots",
+    "rollout",
     "spatial",
+    "step",
     "to_log_cholesky",
     "to_mjcf",
+    "trajectory_inverse_dynamics",
     "with_inertial_parameters",
 ]

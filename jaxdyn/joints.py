@@ -193,3 +193,41 @@ def integrate_configuration(model: Model, q, qd, dt):
         else:
             parts.append(qi + dt * vi)
     return jnp.concatenate(parts) if parts else q
+
+
+@jax.jit
+def difference_configuration(model: Model, q0, q1, dt):
+    """The velocity that ``integrate_configuration`` turns ``q0`` into ``q1`` with in ``dt``:
+    ``integrate_configuration(model, q0, difference_configuration(model, q0, q1, dt), dt) ==
+    q1`` (Pinocchio's ``difference`` divided by ``dt``).
+
+    1-dof joints: ``(q1 - q0) / dt``. Ball: ``log(q0^-1 q1) / dt`` (the shorter rotation).
+    Free: angular part as ball; linear ``R0^T (p1 - p0) / dt`` with ``R0`` the orientation in
+    ``q0``.
+
+    Args:
+        q0, q1: (nq,) configurations. dt: scalar time (nonzero).
+    Returns:
+        (nv,) velocity.
+    """
+    from .checks import _check_vector
+
+    q0 = _check_vector(model, "q0", q0, model.nq, "nq")
+    q1 = _check_vector(model, "q1", q1, model.nq, "nq")
+    parts = []
+    for i, jt in enumerate(model.joint_types):
+        a, b = q0[model.q_slice(i)], q1[model.q_slice(i)]
+        if jt == BALL:
+            parts.append(_rotation_rate(a, b, dt))
+        elif jt == FREE:
+            R0 = spatial.quat_to_matrix(a[3:7])
+            parts.append(jnp.concatenate([_rotation_rate(a[3:7], b[3:7], dt),
+                                          R0.T @ (b[0:3] - a[0:3]) / dt]))
+        else:
+            parts.append((b - a) / dt)
+    return jnp.concatenate(parts) if parts else q0
+
+
+def _rotation_rate(quat0, quat1, dt):
+    """Body-frame angular velocity (3,) that turns ``quat0`` into ``quat1`` in ``dt``."""
+    return spatial.quat_log(spatial.quat_multiply(spatial.quat_conjugate(quat0), quat1)) / dt

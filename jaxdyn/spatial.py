@@ -173,6 +173,26 @@ def quat_exp(rotvec):
     return jnp.concatenate([w[None], _sinc_half(theta_sq) * rotvec])
 
 
+def quat_conjugate(quat):
+    """Inverse rotation of a unit quaternion (4,)."""
+    return quat * jnp.asarray([1.0, -1.0, -1.0, -1.0], quat.dtype)
+
+
+def quat_log(quat):
+    """Rotation vector (3,) (angle * axis, angle in [0, pi]) of a unit quaternion (4,): the
+    inverse of ``quat_exp`` (``quat`` and ``-quat`` give the same vector). Finite with finite
+    derivatives at the identity."""
+    quat = jnp.where(quat[0] < 0, -quat, quat)
+    w, xyz = quat[0], quat[1:]
+    n_sq = jnp.dot(xyz, xyz)
+    small = n_sq < 1e-12
+    n = jnp.sqrt(jnp.where(small, 1.0, n_sq))
+    # 2 atan2(n, w) / n, and its Taylor series 2/w (1 - n^2 / (3 w^2)) near the identity
+    factor = jnp.where(small, 2.0 / w * (1.0 - n_sq / (3.0 * w * w)),
+                       2.0 * jnp.arctan2(n, w) / n)
+    return factor * xyz
+
+
 def quat_integrate(quat, omega_local, dt):
     """Rotate ``quat`` by the body-frame angular velocity ``omega_local`` (3,) over ``dt``.
 

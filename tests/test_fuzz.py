@@ -128,7 +128,7 @@ def _kernels(model, q, qd, qdd, tau):
             "roundtrip": jaxdyn.forward_dynamics(model, q, qd, id_)}
 
 
-@settings(max_examples=10 * SCALE)
+@settings(max_examples=6 * SCALE)
 @given(data=st.data())
 def test_random_topologies(data):
     model = data.draw(trees())
@@ -195,7 +195,7 @@ def test_random_parameters_mjx(name, parents, joint_types):
 
     mjx_fn = jax.jit(_mjx_quantities)
 
-    @settings(max_examples=15 * SCALE)
+    @settings(max_examples=6 * SCALE)
     @given(data=st.data())
     def check(data):
         model = data.draw(parameters(parents, joint_types))

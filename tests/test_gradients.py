@@ -118,7 +118,7 @@ def test_derivatives_finite_at_singular_configurations(dtype):
 
     Forward mode: a JVP along a dense random tangent of every input; reverse mode: a VJP of
     a dense random cotangent. A NaN anywhere in the Jacobian reaches both (NaN times a nonzero
-    entry), and the two agree: <u, J t> == <J^T u, t>.
+    entry), and the two agree: <u, J t> == <J^T u, t> (float64; float32 reverse mode only).
     """
     model = get("mixed_tree", dtype)
     rng = np.random.default_rng(0)
@@ -129,22 +129,27 @@ def test_derivatives_finite_at_singular_configurations(dtype):
     def tangent_like(x):
         return jnp.asarray(rng.standard_normal(np.shape(x)), dtype)
 
+    # float32 runs reverse mode only (its forward-mode compile is the suite's costliest); the
+    # guarded branches are the same code in both dtypes, and float64 checks both modes.
+    both_modes = dtype == np.float64
+
     def check(q, qd):
         args = (model, jnp.asarray(q, dtype), jnp.asarray(qd, dtype), jnp.asarray(zero_a, dtype),
                 jnp.asarray(f_ext, dtype), jnp.asarray(0.01, dtype))
         t = jax.tree_util.tree_map(tangent_like, args)
-        out, jt = _jvp(args, t)
-        u = tangent_like(out)
-        jtu = _vjp(args, u)
-        return jt, u, jtu, t
+        u = tangent_like(np.zeros(jax.eval_shape(_all_kernels, *args).shape))
+        jt = _jvp(args, t)[1] if both_modes else None
+        return jt, u, _vjp(args, u), t
 
     for name, q, qd in cases:
         jt, u, jtu, t = check(q, qd)
-        assert np.all(np.isfinite(jt)), f"{name}: forward-mode derivative not finite"
         for path, leaf in jax.tree_util.tree_leaves_with_path(jtu):
             assert np.all(np.isfinite(leaf)), (
                 f"{name}: reverse-mode derivative w.r.t. argument{jax.tree_util.keystr(path)} "
                 "not finite")
+        if not both_modes:
+            continue
+        assert np.all(np.isfinite(jt)), f"{name}: forward-mode derivative not finite"
         lhs = float(jnp.vdot(u, jt))
         rhs = float(sum(jnp.vdot(a, b) for a, b in zip(jax.tree_util.tree_leaves(jtu),
                                                          jax.tree_util.tree_leaves(t))))

@@ -29,7 +29,10 @@ def _everything(model, q, qd, qdd, tau):
     }
 
 
-@pytest.mark.parametrize("name", ["mixed_tree", "panda"])
+# The products are dtype-generic code: each robot is checked in one dtype (every joint type
+# in float64, the Panda in float32), which halves this file's compile time.
+@pytest.mark.parametrize("name, dtype", [("mixed_tree", np.float64), ("panda", np.float32)],
+                         ids=["mixed_tree-float64", "panda-float32"])
 def test_columns_equal_dots(name, dtype):
     model = jaxdyn.robots.panda(dtype) if name == "panda" else get(name, dtype)
     state = [np.asarray(x, dtype) for x in random_state(model, 2)]

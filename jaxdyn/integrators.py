@@ -1,0 +1,263 @@
+"""Time integration: one step of the equations of motion, and rollouts over torque sequences.
+
+The state is ``(q, qd)`` in jaxdyn's coordinates (``jaxdyn.joints``). During a step the
+joint forces are ``tau`` (held constant over the step) plus the passive viscous damping
+``-damping * qd``, and the accelerations come from ``forward_dynamics`` (ABA).
+
+Methods (``METHODS``):
+
+* ``"semi_implicit_euler"``: ``qd' = qd + dt qdd(q, qd)``, then ``q' = q (+) dt qd'``
+  (MuJoCo's ``Euler`` integrator for a model without damping: MuJoCo treats damping
+  implicitly, jaxdyn explicitly). First order, one ABA per step.
+* ``"rk4"``: the classical Runge-Kutta tableau, every stage's configuration taken from the
+  step's start, ``q_i = q (+) dt sum_j a_ij k_j``. For ball and free joints the orientation
+  rates ``k_j`` are mapped into the Lie algebra by ``dexp^-1`` (Runge-Kutta-Munthe-Kaas),
+  which keeps the method fourth order for every joint type (adding the body angular
+  velocities directly would be second order). It agrees with MuJoCo's ``RK4`` integrator to
+  rounding (tests/test_integrators.py). Four ABAs per step.
+
+``(+)`` is ``integrate_configuration``, which keeps quaternions unit. Free joints are
+integrated with their linear velocity in the world frame (``R v``, MuJoCo's ``qvel``): a
+lone free body without forces then keeps its world-frame velocity exactly, spinning or not.
+
+Everything is differentiable in forward and reverse mode (``rollout`` is a ``lax.scan``;
+``remat=True`` recomputes each step in the backward pass instead of storing it) and
+``vmap``-able over initial states, torque sequences and models.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from . import spatial
+from .checks import _check_vector, check_state
+from .dynamics import forward_dynamics, inverse_dynamics
+from .joints import difference_configuration, integrate_configuration
+from .model import BALL, FREE, Model
+
+SEMI_IMPLICIT_EULER = "semi_implicit_euler"
+RK4 = "rk4"
+METHODS = (SEMI_IMPLICIT_EULER, RK4)
+
+# Butcher tableau of the classical RK4: stage coefficients a_ij and weights b_i.
+_RK4_A = ((), (0.5,), (0.0, 0.5), (0.0, 0.0, 1.0))
+_RK4_B = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
+
+
+def _check_method(method: str):
+    if method not in METHODS:
+        raise ValueError(f"unknown integration method {method!r}; expected one of {METHODS}")
+
+
+def _free_joints(model: Model):
+    """(q slice, v slice) of every free joint."""
+    return [(model.q_slice(i), model.v_slice(i))
+            for i, jt in enumerate(model.joint_types) if jt == FREE]
+
+
+def _world_velocity(model: Model, q, qd):
+    """``qd`` with every free joint's body-frame linear velocity ``v`` replaced by ``R v``."""
+    for sq, sv in _free_joints(model):
+        R = spatial.quat_to_matrix(q[sq][3:7])
+        qd = qd.at[sv.start + 3:sv.stop].set(R @ qd[sv][3:6])
+    return qd
+
+
+def _body_velocity(model: Model, q, w):
+    """Inverse of ``_world_velocity`` at ``q``."""
+    for sq, sv in _free_joints(model):
+        R = spatial.quat_to_matrix(q[sq][3:7])
+        w = w.at[sv.start + 3:sv.stop].set(R.T @ w[sv][3:6])
+    return w
+
+
+def _world_acceleration(model: Model, q, qd, qdd):
+    """Time derivative of ``_world_velocity``: free joints' linear part ``R (vdot + w x v)``."""
+    for sq, sv in _free_joints(model):
+        R = spatial.quat_to_matrix(q[sq][3:7])
+        w, v = qd[sv][0:3], qd[sv][3:6]
+        qdd = qdd.at[sv.start + 3:sv.stop].set(R @ (qdd[sv][3:6] + jnp.cross(w, v)))
+    return qdd
+
+
+def _body_acceleration(model: Model, q, qd, wdot):
+    """Inverse of ``_world_acceleration`` at ``(q, qd)``."""
+    for sq, sv in _free_joints(model):
+        R = spatial.quat_to_matrix(q[sq][3:7])
+        w, v = qd[sv][0:3], qd[sv][3:6]
+        wdot = wdot.at[sv.start + 3:sv.stop].set(R.T @ wdot[sv][3:6] - jnp.cross(w, v))
+    return wdot
+
+
+def _qdd(model: Model, q, qd, tau, f_ext):
+    """Accelerations under ``tau`` and the passive damping ``-damping * qd``."""
+    return forward_dynamics(model, q, qd, tau - model.damping * qd, f_ext)
+
+
+def _semi_implicit_euler(model, q, qd, tau, dt, f_ext):
+    w = _world_velocity(model, q, qd) + dt * _world_acceleration(
+        model, q, qd, _qdd(model, q, qd, tau, f_ext))
+    q_next = integrate_configuration(model, q, _body_velocity(model, q, w), dt)
+    return q_next, _body_velocity(model, q_next, w)
+
+
+def _rotation_joints(model: Model):
+    """Velocity index of the first of the 3 angular rates of every ball and free joint."""
+    return [model.v_slice(i).start for i, jt in enumerate(model.joint_types)
+            if jt in (BALL, FREE)]
+
+
+def _algebra_rates(model: Model, theta, w):
+    """``w`` with every ball/free joint's body angular velocity ``omega`` replaced by the rate
+    of its rotation vector ``theta`` (``R = R0 exp(theta)``): ``theta_dot = dexp_{-theta}^-1
+    omega = omega + theta x omega / 2 + c(|theta|) theta x (theta x omega)``, with
+    ``c = (1 - (t/2) cot(t/2)) / t^2`` (1/12 at t = 0)."""
+    for a in _rotation_joints(model):
+        t, om = theta[a:a + 3], w[a:a + 3]
+        t_sq = jnp.dot(t, t)
+        # the closed form cancels for small angles: its Taylor series there (error < 1e-16)
+        small = t_sq < 1e-2
+        safe = jnp.where(small, 1.0, t_sq)
+        half = 0.5 * jnp.sqrt(safe)
+        series = 1.0 / 12.0 + t_sq * (1.0 / 720.0 + t_sq * (1.0 / 30240.0 + t_sq / 1209600.0))
+        c = jnp.where(small, series, (1.0 - half / jnp.tan(half)) / safe)
+        tw = jnp.cross(t, om)
+        w = w.at[a:a + 3].set(om + 0.5 * tw + c * jnp.cross(t, tw))
+    return w
+
+
+def _rk4(model, q, qd, tau, dt, f_ext):
+    """Runge-Kutta-Munthe-Kaas RK4: stage i sits at ``q (+) theta_i`` with ``theta_i = dt sum_j
+    a_ij k_j`` in the Lie algebra of each joint, ``k_j`` the stage rates."""
+    w0 = _world_velocity(model, q, qd)
+    rates, accelerations = [], []  # k_i (algebra rates) and d/dt of the world velocity
+    for a in _RK4_A:
+        theta = dt * sum(aj * kj for aj, kj in zip(a, rates)) if a else jnp.zeros_like(w0)
+        if a:
+            q_i = integrate_configuration(model, q, _body_velocity(model, q, theta / dt), dt)
+            w_i = w0 + dt * sum(aj * acc for aj, acc in zip(a, accelerations))
+        else:
+            q_i, w_i = q, w0
+        qd_i = _body_velocity(model, q_i, w_i)
+        rates.append(_algebra_rates(model, theta, w_i))
+        accelerations.append(_world_acceleration(model, q_i, qd_i,
+                                                 _qdd(model, q_i, qd_i, tau, f_ext)))
+    k_mean = sum(b * k for b, k in zip(_RK4_B, rates))
+    wdot_mean = sum(b * acc for b, acc in zip(_RK4_B, accelerations))
+    q_next = integrate_configuration(model, q, _body_velocity(model, q, k_mean), dt)
+    return q_next, _body_velocity(model, q_next, w0 + dt * wdot_mean)
+
+
+_STEPPERS = {SEMI_IMPLICIT_EULER: _semi_implicit_euler, RK4: _rk4}
+
+
+@functools.partial(jax.jit, static_argnames=("method",))
+def step(model: Model, q, qd, tau, dt, method: str = SEMI_IMPLICIT_EULER, f_ext=None):
+    """One time step of the equations of motion under the joint forces ``tau``.
+
+    Args:
+        q: (nq,) configuration. qd: (nv,) velocity. tau: (nv,) joint forces, held over the
+            step (damping is added: see the module notes). dt: scalar step (s).
+        method: one of ``METHODS``.
+        f_ext: optional (nbodies, 6) external wrench per body, body frame, held over the step.
+    Returns:
+        (q_next (nq,), qd_next (nv,)).
+    """
+    _check_method(method)
+    q, qd, tau = check_state(model, q=q, qd=qd, tau=tau)
+    return _STEPPERS[method](model, q, qd, tau, jnp.asarray(dt, model.dtype), f_ext)
+
+
+@functools.partial(jax.jit, static_argnames=("method", "remat"))
+def rollout(model: Model, q0, qd0, taus, dt, method: str = SEMI_IMPLICIT_EULER, f_ext=None,
+            remat: bool = False):
+    """Simulate ``T`` steps from ``(q0, qd0)`` under the torque sequence ``taus`` (a
+    ``lax.scan`` of ``step``).
+
+    Args:
+        q0: (nq,) initial configuration. qd0: (nv,) initial velocity.
+        taus: (T, nv) joint forces, one row per step (zero-order hold). dt: scalar step (s).
+        method: one of ``METHODS``.
+        f_ext: optional external wrenches, body frame: (nbodies, 6) for every step, or
+            (T, nbodies, 6) per step.
+        remat: recompute each step in reverse mode instead of storing its intermediates
+            (``jax.checkpoint``): memory O(T) states instead of O(T) ABA passes.
+    Returns:
+        (q (T + 1, nq), qd (T + 1, nv)): the initial state, then the state after each step.
+    """
+    _check_method(method)
+    q0, qd0 = check_state(model, q=q0, qd=qd0)
+    taus = jnp.asarray(taus)
+    if taus.ndim != 2 or taus.shape[1] != model.nv:
+        raise ValueError(f"`taus` must have shape (T, {model.nv}) (steps, the model's nv), got "
+                         f"shape {tuple(taus.shape)}")
+    taus = taus.astype(model.dtype)
+    per_step = f_ext is not None and jnp.ndim(f_ext) == 3
+    if f_ext is not None:
+        expected = (taus.shape[0], model.nbodies, 6) if per_step else (model.nbodies, 6)
+        if jnp.shape(f_ext) != expected:
+            raise ValueError(f"`f_ext` must have shape (nbodies, 6) = {(model.nbodies, 6)} or "
+                             f"(T, nbodies, 6) = {(taus.shape[0], model.nbodies, 6)}, got "
+                             f"shape {tuple(jnp.shape(f_ext))}")
+    dt = jnp.asarray(dt, model.dtype)
+    stepper = _STEPPERS[method]
+
+    def body(state, inputs):
+        tau, f = inputs
+        state = stepper(model, *state, tau, dt, f if per_step else f_ext)
+        return state, state
+
+    if remat:
+        body = jax.checkpoint(body)
+    _, (qs, qds) = jax.lax.scan(body, (q0, qd0), (taus, f_ext if per_step else None))
+    return jnp.concatenate([q0[None], qs]), jnp.concatenate([qd0[None], qds])
+
+
+@jax.jit
+def trajectory_inverse_dynamics(model: Model, q, qd, qdd, f_ext=None):
+    """``inverse_dynamics`` at every sample of a trajectory (a ``vmap`` over time).
+
+    Args:
+        q: (T, nq). qd, qdd: (T, nv). f_ext: optional (T, nbodies, 6).
+    Returns:
+        tau (T, nv) (rigid-body terms; damping not included, as in ``inverse_dynamics``).
+    """
+    if f_ext is None:
+        return jax.vmap(lambda *x: inverse_dynamics(model, *x))(q, qd, qdd)
+    return jax.vmap(lambda *x: inverse_dynamics(model, *x))(q, qd, qdd, f_ext)
+
+
+@jax.jit
+def euler_torques(model: Model, q, qd0, dt):
+    """The torques under which ``rollout(model, q[0], qd0, taus, dt)`` (semi-implicit Euler)
+    passes exactly through the configurations ``q[1:]``: the discrete inverse dynamics that a
+    direct transcription (collocation) of a trajectory optimisation constrains.
+
+    With ``u_k = difference_configuration(q_k, q_{k+1}, dt)``, the step's new velocity is
+    ``qd_{k+1} = u_k`` (moved to ``q_{k+1}`` for free joints), its acceleration
+    ``(qd_{k+1} - qd_k) / dt``, and ``tau_k`` is ``inverse_dynamics`` there plus the damping.
+
+    Args:
+        q: (T + 1, nq) configurations. qd0: (nv,) initial velocity. dt: scalar step (s).
+    Returns:
+        (taus (T, nv), qd (T + 1, nv)): the torques and the velocities of the rollout.
+    """
+    q = jnp.asarray(q)
+    if q.ndim != 2 or q.shape[1] != model.nq or q.shape[0] < 2:
+        raise ValueError(f"`q` must have shape (T + 1, {model.nq}) with T >= 1 (the model's "
+                         f"nq), got shape {tuple(q.shape)}")
+    q = q.astype(model.dtype)
+    qd0 = _check_vector(model, "qd0", qd0, model.nv, "nv")
+    dt = jnp.asarray(dt, model.dtype)
+    u = jax.vmap(lambda a, b: difference_configuration(model, a, b, dt))(q[:-1], q[1:])
+    w_next = jax.vmap(lambda a, v: _world_velocity(model, a, v))(q[:-1], u)
+    qd_next = jax.vmap(lambda a, w: _body_velocity(model, a, w))(q[1:], w_next)
+    qd = jnp.concatenate([qd0[None], qd_next])
+    w_now = jax.vmap(lambda a, v: _world_velocity(model, a, v))(q[:-1], qd[:-1])
+    qdd = jax.vmap(lambda a, v, wd: _body_acceleration(model, a, v, wd))(
+        q[:-1], qd[:-1], (w_next - w_now) / dt)
+    taus = trajectory_inverse_dynamics(model, q[:-1], qd[:-1], qdd) + model.damping * qd[:-1]
+    return taus, qd
