@@ -50,3 +50,33 @@ def test_sysid(tmp_path):
     assert r["gd_heldout_rmse"] < 0.5 * r["initial_heldout_rmse"]
     assert r["loss_last"] < 0.5 * r["loss_first"]
     assert r["gd_consistent"]
+
+
+def test_trajopt(tmp_path):
+    """Quick mode (8 reaching tasks, 20 steps of 50 ms): every task solved (checked by
+    replaying the torques through jaxdyn.rollout inside the example), within the limits."""
+    pytest.importorskip("matplotlib")
+    r, paths = _load("trajopt").main(["--quick", "--out", str(tmp_path)])
+    for path in paths:
+        assert os.path.getsize(path) > 1000, path
+    assert r["solved"] == r["tasks"] == 8
+    assert r["cost_final_median"] < 1e-3 * r["cost_initial_median"]
+    assert r["goal_error_max_mm"] < 1.0
+    assert r["torque_ratio_max"] <= 1.0
+    assert r["limit_violation_max"] <= 0.0
+    assert r["rollout_tracking_max"] < 1e-9  # euler_torques and rollout are inverses
+
+
+def test_learn_dynamics(tmp_path):
+    """Quick mode: the structured model beats the nominal Panda and the MLP at every data
+    size, and stays physically consistent."""
+    pytest.importorskip("optax")
+    pytest.importorskip("matplotlib")
+    r, paths = _load("learn_dynamics").main(["--quick", "--out", str(tmp_path)])
+    for path in paths:
+        assert os.path.getsize(path) > 1000, path
+    for structured, mlp in zip(r["structured"], r["mlp"]):
+        assert structured < 0.25 * r["nominal_error"]
+        assert structured < 0.1 * mlp
+    assert r["consistent"]
+    np.testing.assert_allclose(r["viscous"], _load("learn_dynamics").VISCOUS, rtol=0.25)
