@@ -1,0 +1,74 @@
+"""jaxdyn.parallel: batches sharded over devices give the single-device results.
+
+The multi-device checks run tests/sharded_run.py in a subprocess with 4 CPU devices
+(XLA_FLAGS=--xla_force_host_platform_device_count=4: the device count is fixed when JAX
+starts, so this process, with one device, cannot host them)."""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxdyn
+from jaxdyn import parallel
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+@functools.cache
+def _report():
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4")
+    env["JAX_PLATFORMS"] = "cpu"
+    out = subprocess.run([sys.executable, os.path.join(HERE, "sharded_run.py")], env=env,
+                         capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    line = [x for x in out.stdout.splitlines() if x.startswith("REPORT ")][-1]
+    return json.loads(line[len("REPORT "):])
+
+
+QUANTITIES = [f"{k}/{d}" for d in ("float32", "float64")
+              for k in ("inverse_dynamics", "forward_dynamics", "mass_matrix")] + [
+    "inverse_dynamics_batch_of_models", "rollout", "gradient"]
+
+
+@pytest.mark.parametrize("name", QUANTITIES)
+def test_sharded_equals_single_device(name):
+    """Over 4 devices (each holding 16 of 64 samples) against one device: the same numbers.
+    Measured: ID, FD and M bitwise identical; the rollout within 1 ulp; the gradient of a
+    mean loss (XLA all-reduces over the devices, in another order) within 7e-15."""
+    r = _report()
+    assert r["devices"] == 4
+    q = r[name]
+    assert q["sharded_over"] == 4, f"{name} ran on {q['sharded_over']} devices"
+    rtol = 1e-5 if name.endswith("float32") else 1e-13
+    assert q["max_abs_diff"] <= rtol * max(1.0, q["scale"]), q
+
+
+def test_batch_that_does_not_divide_is_padded():
+    r = _report()
+    assert r["padded_batch_shape"] == [61, 7, 7]
+    assert r["padded_batch"]["max_abs_diff"] <= 1e-13 * max(1.0, r["padded_batch"]["scale"])
+
+
+def test_single_device_mesh_and_errors():
+    model = jaxdyn.robots.double_pendulum(dtype=np.float64)
+    Q = jnp.asarray(np.random.default_rng(0).normal(size=(5, 2)))
+    fn = parallel.shard_batch(jaxdyn.mass_matrix, in_axes=(None, 0))
+    np.testing.assert_array_equal(fn(model, Q), jax.vmap(jaxdyn.mass_matrix, (None, 0))(model, Q))
+    with pytest.raises(ValueError, match="in_axes 0 or None"):
+        parallel.shard_batch(jaxdyn.mass_matrix, in_axes=(None, 1))(model, Q)
+    with pytest.raises(ValueError, match="one batch size"):
+        parallel.shard_batch(lambda q, qd: q + qd)(Q, Q[:3])
+    with pytest.raises(ValueError, match="2 entries for 1 arguments"):
+        parallel.shard_batch(jaxdyn.mass_matrix, in_axes=(None, 0))(Q)
+    with pytest.raises(ValueError, match="leading batch axis"):
+        parallel.shard(jnp.float64(1.0))
