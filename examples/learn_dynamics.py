@@ -161,7 +161,7 @@ def main(argv=None):
     args = p.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     sizes = (32, 512) if args.quick else (32, 128, 512, 2048, 8192)
-    steps = 300 if args.quick else 3000
+    steps = 200 if args.quick else 3000
     batch = 64 if args.quick else 256
     keys = jax.random.split(jax.random.PRNGKey(args.seed), 4)
 

@@ -240,7 +240,7 @@ def forward_dynamics(model: Model, q, qd, tau, f_ext=None):
         a_locked = _bmv(X[fb], jnp.broadcast_to(a0, (len(fb), 6))) + c[fb]
         D = IA[fb] + jax.vmap(jnp.diag)(pivot[fb])
         rhs = tau_pad[fb] - pA[fb] - _bmv(IA[fb], a_locked)
-        qf = jax.vmap(lambda D_i, r: jsl.cho_solve(jsl.cho_factor(D_i), r))(D, rhs)
+        qf = jax.vmap(spatial.spd_solve)(D, rhs)
         a_free = a_free.at[fb].set(a_locked + qf)
         qdd_free = qdd_free.at[fb].set(qf)
 
@@ -264,6 +264,8 @@ def _inverse_spd(D):
     """Inverse of a small symmetric positive-definite matrix (1x1 stays a division)."""
     if D.shape == (1, 1):
         return 1.0 / D
+    if D.shape[0] <= 6:
+        return spatial.spd_solve(D, jnp.eye(D.shape[0], dtype=D.dtype))
     return jnp.linalg.inv(D)
 
 

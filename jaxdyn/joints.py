@@ -199,7 +199,8 @@ def integrate_configuration(model: Model, q, qd, dt):
 def difference_configuration(model: Model, q0, q1, dt):
     """The velocity that ``integrate_configuration`` turns ``q0`` into ``q1`` with in ``dt``:
     ``integrate_configuration(model, q0, difference_configuration(model, q0, q1, dt), dt) ==
-    q1`` (Pinocchio's ``difference`` divided by ``dt``).
+    q1``. (Pinocchio's ``difference`` divided by ``dt`` for 1-dof and ball joints; for free
+    joints it inverts this module's SO(3) x R^3 step, not an SE(3) exponential.)
 
     1-dof joints: ``(q1 - q0) / dt``. Ball: ``log(q0^-1 q1) / dt`` (the shorter rotation).
     Free: angular part as ball; linear ``R0^T (p1 - p0) / dt`` with ``R0`` the orientation in

@@ -173,6 +173,29 @@ def quat_exp(rotvec):
     return jnp.concatenate([w[None], _sinc_half(theta_sq) * rotvec])
 
 
+def spd_solve(A, b):
+    """``A^-1 b`` for a small symmetric positive-definite ``A`` (n, n) and ``b`` (n,) or
+    (n, m), by a Cholesky factorisation unrolled at trace time (n^3 / 6 scalar operations).
+
+    Pure ``jnp`` arithmetic, no LAPACK call: for the 3x3 and 6x6 pivots of ABA this is
+    cheaper than a batched library call, and it avoids a hang seen in XLA's CPU runtime when
+    LAPACK custom calls run on several forced host devices at once (benchmarks/NOTES.md).
+    """
+    n = A.shape[-1]
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        L[j][j] = jnp.sqrt(A[j, j] - sum(L[j][k] * L[j][k] for k in range(j)))
+        for i in range(j + 1, n):
+            L[i][j] = (A[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / L[j][j]
+    y = []
+    for i in range(n):
+        y.append((b[i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i])
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = (y[i] - sum(L[k][i] * x[k] for k in range(i + 1, n))) / L[i][i]
+    return jnp.stack(x)
+
+
 def quat_conjugate(quat):
     """Inverse rotation of a unit quaternion (4,)."""
     return quat * jnp.asarray([1.0, -1.0, -1.0, -1.0], quat.dtype)

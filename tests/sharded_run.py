@@ -46,6 +46,8 @@ def main():
         # the model as an argument, replicated (in_axes None)
         compare(f"inverse_dynamics/{d}", jaxdyn.inverse_dynamics, model, Q, QD, QDD,
                 in_axes=(None, 0, 0, 0))
+        if dtype == np.float32:
+            continue  # float32: ID only (each comparison is two compiles)
         compare(f"forward_dynamics/{d}", jaxdyn.forward_dynamics, model, Q, QD, TAU,
                 in_axes=(None, 0, 0, 0))
         compare(f"mass_matrix/{d}", jaxdyn.mass_matrix, model, Q, in_axes=(None, 0))

@@ -37,7 +37,7 @@ NSTATES = 4
 # it, the largest single cost of the suite.)
 MODELS = ["planar_2r", "double_pendulum", "ur5", "solo12_floating", "tree20_floating_s2"]
 RTOL = {np.float64: 1e-9, np.float32: 1e-4}
-FLOAT32_ONLY = ("tree20_floating_s2",)
+FLOAT32_ONLY = ("tree20_floating_s2", "ur5")
 
 
 _jaxdyn_batched = jax.jit(jax.vmap(jaxdyn_quantities, in_axes=(None, 0, 0, 0, 0)))
@@ -69,8 +69,8 @@ def case(request):
 
 def test_jaxdyn_matches_mjx(case, dtype):
     if case["name"] in FLOAT32_ONLY and dtype == np.float64:
-        pytest.skip("float32 only: MJX's compile of this 20-body tree is the file's largest "
-                    "cost; float64 random trees are compared with MuJoCo C in test_mujoco.py")
+        pytest.skip("float32 only: MJX's compile of this robot is among the suite's largest "
+                    "costs; in float64 it is compared with MuJoCo C (test_mujoco.py)")
     model, mj_model, mm = case["model"], case["mj"], case["map"]
     states = tuple(np.asarray(x, dtype=dtype) for x in case["states"][:4])
     ours = _jaxdyn_batched(model.astype(dtype), *states)

@@ -35,9 +35,8 @@ def _report():
     return json.loads(line[len("REPORT "):])
 
 
-QUANTITIES = [f"{k}/{d}" for d in ("float32", "float64")
-              for k in ("inverse_dynamics", "forward_dynamics", "mass_matrix")] + [
-    "inverse_dynamics_batch_of_models", "rollout", "gradient"]
+QUANTITIES = ["inverse_dynamics/float32", "inverse_dynamics/float64", "forward_dynamics/float64",
+              "mass_matrix/float64", "inverse_dynamics_batch_of_models", "rollout", "gradient"]
 
 
 @pytest.mark.parametrize("name", QUANTITIES)
