@@ -112,7 +112,7 @@ def markdown(rows) -> str:
         for n in counts:
             m = [r for r in rows if (r["robot"], r["kernel"], r["dtype"], r["batch"]) == k
                  and r["devices"] == n]
-            cells.append(f"{m[0]['us_per_state']:.2f} us ({m[0]['speedup']:.2f}x)" if m else "")
+            cells.append(f"{m[0]['us_per_state']:.3g} us ({m[0]['speedup']:.2f}x)" if m else "")
         lines.append(f"| {k[0]} | {k[1]} | {k[2]} | {k[3]} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -264,8 +264,6 @@ def _inverse_spd(D):
     """Inverse of a small symmetric positive-definite matrix (1x1 stays a division)."""
     if D.shape == (1, 1):
         return 1.0 / D
-    if D.shape[0] <= 6:
-        return spatial.spd_solve(D, jnp.eye(D.shape[0], dtype=D.dtype))
     return jnp.linalg.inv(D)
 
 

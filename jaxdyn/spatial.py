@@ -177,9 +177,9 @@ def spd_solve(A, b):
     """``A^-1 b`` for a small symmetric positive-definite ``A`` (n, n) and ``b`` (n,) or
     (n, m), by a Cholesky factorisation unrolled at trace time (n^3 / 6 scalar operations).
 
-    Pure ``jnp`` arithmetic, no LAPACK call: for the 3x3 and 6x6 pivots of ABA this is
-    cheaper than a batched library call, and it avoids a hang seen in XLA's CPU runtime when
-    LAPACK custom calls run on several forced host devices at once (benchmarks/NOTES.md).
+    Pure ``jnp`` arithmetic, no LAPACK call: ABA's 6x6 free-joint pivot uses it, which
+    avoids a hang seen in XLA's CPU runtime when that LAPACK custom call ran on several forced
+    host devices at once (benchmarks/NOTES.md).
     """
     n = A.shape[-1]
     L = [[None] * n for _ in range(n)]
