@@ -261,10 +261,11 @@ def forward_dynamics(model: Model, q, qd, tau, f_ext=None):
 
 
 def _inverse_spd(D):
-    """Inverse of a small symmetric positive-definite matrix (1x1 stays a division)."""
+    """Inverse of a joint's symmetric positive-definite pivot D (1x1 or 3x3): a division, or
+    ``spatial.inverse3`` (no LAPACK call inside ABA's scans)."""
     if D.shape == (1, 1):
         return 1.0 / D
-    return jnp.linalg.inv(D)
+    return spatial.inverse3(D)
 
 
 @jax.jit

@@ -173,27 +173,44 @@ def quat_exp(rotvec):
     return jnp.concatenate([w[None], _sinc_half(theta_sq) * rotvec])
 
 
-def spd_solve(A, b):
-    """``A^-1 b`` for a small symmetric positive-definite ``A`` (n, n) and ``b`` (n,) or
-    (n, m), by a Cholesky factorisation unrolled at trace time (n^3 / 6 scalar operations).
+def inverse3(A):
+    """Inverse of 3x3 matrices A (..., 3, 3) by cofactors: with columns a0, a1, a2, the rows
+    of ``A^-1`` are ``a1 x a2, a2 x a0, a0 x a1`` over ``det A = a0 . (a1 x a2)``.
 
-    Pure ``jnp`` arithmetic, no LAPACK call: ABA's 6x6 free-joint pivot uses it, which
-    avoids a hang seen in XLA's CPU runtime when that LAPACK custom call ran on several forced
-    host devices at once (benchmarks/NOTES.md).
+    A handful of fused vector operations and no LAPACK call (ABA's pivots; see
+    ``spd_solve``)."""
+    a0, a1, a2 = A[..., :, 0], A[..., :, 1], A[..., :, 2]
+    rows = jnp.stack([cross(a1, a2), cross(a2, a0), cross(a0, a1)], axis=-2)
+    det = jnp.sum(a0 * rows[..., 0, :], axis=-1)
+    return rows / det[..., None, None]
+
+
+def spd_solve(A, b):
+    """``A^-1 b`` for symmetric positive-definite A (..., n, n), n = 3 or 6, and b (..., n).
+
+    n = 6 by the Schur complement of the lower-right block: with ``A = [[P, Q], [Q^T, R]]``,
+    ``S = P - Q R^-1 Q^T``, ``x1 = S^-1 (b1 - Q R^-1 b2)``, ``x2 = R^-1 (b2 - Q^T x1)``; for
+    a spatial inertia R is ``m 1`` and S the rotational inertia about the centre of mass,
+    both well conditioned. The 3x3 inverses are ``inverse3``.
+
+    ABA's 6x6 free-joint pivot uses it: LAPACK custom calls there hung XLA's CPU runtime on
+    several forced host devices, and a Cholesky unrolled into scalars made compiles of its
+    derivatives crash (benchmarks/NOTES.md).
     """
     n = A.shape[-1]
-    L = [[None] * n for _ in range(n)]
-    for j in range(n):
-        L[j][j] = jnp.sqrt(A[j, j] - sum(L[j][k] * L[j][k] for k in range(j)))
-        for i in range(j + 1, n):
-            L[i][j] = (A[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / L[j][j]
-    y = []
-    for i in range(n):
-        y.append((b[i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i])
-    x = [None] * n
-    for i in reversed(range(n)):
-        x[i] = (y[i] - sum(L[k][i] * x[k] for k in range(i + 1, n))) / L[i][i]
-    return jnp.stack(x)
+    if A.shape[-2:] == (3, 3) and b.shape[-1] == 3:
+        return matvec(inverse3(A), b)
+    if A.shape[-2:] != (6, 6) or b.shape[-1] != 6:
+        raise ValueError(f"spd_solve: expected A (..., 3, 3) or (..., 6, 6) and b (..., n), "
+                         f"got A {A.shape} and b {b.shape} (n = {n})")
+    P, Q, R = A[..., :3, :3], A[..., :3, 3:], A[..., 3:, 3:]
+    b1, b2 = b[..., :3], b[..., 3:]
+    R_inv = inverse3(R)
+    Q_R_inv = matmul(Q, R_inv)
+    S = P - matmul(Q_R_inv, transpose(Q))
+    x1 = matvec(inverse3(S), b1 - matvec(Q_R_inv, b2))
+    x2 = matvec(R_inv, b2 - matvec(transpose(Q), x1))
+    return jnp.concatenate([x1, x2], axis=-1)
 
 
 def quat_conjugate(quat):

@@ -1,6 +1,7 @@
 """Test set-up: float64 is enabled so that both dtype suites run in one process; models are
 built with an explicit dtype and every kernel then computes in that dtype."""
 
+import gc
 import os
 
 # Tests are compile-bound: XLA's backend optimisation level 0 halves compile time and does
@@ -21,6 +22,37 @@ import jaxdyn  # noqa: E402
 # that every kernel gives the same numbers with columns (JAXDYN_TEST_PRODUCTS=columns runs
 # the whole suite with them).
 jaxdyn.spatial.PRODUCTS = os.environ.get("JAXDYN_TEST_PRODUCTS", "dot")
+
+# XLA's CPU JIT gives each compiled kernel memory mappings of its own: the VJP of every kernel
+# (test_gradients.py) holds about 3,500, and a worker that kept every module's executables
+# alive reached Linux's vm.max_map_count (65,530). mmap then failed inside LLVM ("Cannot
+# allocate memory"), and throwing that error crashed the worker (benchmarks/NOTES.md). Each
+# module's executables are therefore freed when it ends; JAXDYN_TEST_MAPS_LOG=<file> records
+# the mappings held after every test.
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _free_compiled_executables():
+    yield
+    jax.clear_caches()
+    gc.collect()
+
+
+def memory_mappings() -> int:
+    """Memory mappings this process holds now (Linux; 0 elsewhere)."""
+    try:
+        with open("/proc/self/maps") as f:
+            return sum(1 for _ in f)
+    except OSError:
+        return 0
+
+
+def pytest_runtest_teardown(item):
+    log = os.environ.get("JAXDYN_TEST_MAPS_LOG")
+    if log:
+        with open(log, "a") as f:
+            f.write(f"{os.getpid()} {memory_mappings()} {item.nodeid}\n")
+
 
 #: Relative tolerances per dtype for comparisons with references.
 RTOL = {np.float64: 1e-10, np.float32: 1e-4}

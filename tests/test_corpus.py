@@ -19,6 +19,7 @@ import corpus
 import jax
 import numpy as np
 import pytest
+from conftest import memory_mappings
 
 import jaxdyn
 
@@ -35,12 +36,18 @@ IDS = [f"{corpus.robot_name(rel)}-{'floating' if fl else 'fixed'}" for rel, fl i
 LOADABLE = [(c, i) for c, i in zip(CASES, IDS) if corpus.loading_options(*c) is not None]
 
 
+#: Memory mappings a worker may hold before the corpus frees its compiled kernels (conftest:
+#: XLA's CPU JIT maps each kernel separately, and Linux allows 65,530 mappings a process).
+MAX_MAPPINGS = 20_000
+
+
 @pytest.fixture(autouse=True)
 def _free_compiled_kernels():
-    """Each robot's kernels are compiled for it alone: drop them after its test (130 robots'
-    executables would otherwise pile up in one worker)."""
+    """Robots of the same structure (22 of the 130 configurations) reuse one compile; the
+    executables are dropped when the mappings they hold pass ``MAX_MAPPINGS``."""
     yield
-    jax.clear_caches()
+    if memory_mappings() > MAX_MAPPINGS:
+        jax.clear_caches()
 
 
 def test_the_corpus_is_all_there():

@@ -77,3 +77,26 @@ def test_cross_products_and_inertia():
     Ip = spatial.inertia_to_parent(X, I)
     vc_child = spatial.motion_to_child(X, v)
     np.testing.assert_allclose(v @ Ip @ v, vc_child @ I @ vc_child, rtol=1e-12)
+
+
+def test_small_spd_solves_against_numpy():
+    """``inverse3`` and ``spd_solve`` (ABA's pivots, no LAPACK): backward stable, i.e. the
+    error relative to the condition number stays a few ulps, in float64 and float32, down to
+    condition numbers of 1e6; batched over leading axes; other sizes are refused."""
+    import pytest
+
+    for n in (3, 6):
+        B = rng.normal(size=(64, n, n))
+        A = B @ B.swapaxes(1, 2) + np.logspace(-6, 0, 64)[:, None, None] * np.eye(n)
+        b = rng.normal(size=(64, n))
+        ref = np.linalg.solve(A, b[..., None])[..., 0]
+        cond = np.linalg.cond(A)
+        for dtype, ulps in ((np.float64, 1e-15), (np.float32, 1e-6)):
+            x = np.asarray(spatial.spd_solve(jnp.asarray(A, dtype), jnp.asarray(b, dtype)))
+            err = np.linalg.norm(x - ref, axis=1) / np.linalg.norm(ref, axis=1) / cond
+            assert err.max() < 10 * ulps, (n, dtype, err.max())
+    A3 = A[:, :3, :3]
+    np.testing.assert_allclose(spatial.inverse3(A3) @ A3, np.broadcast_to(np.eye(3), A3.shape),
+                               atol=1e-8)
+    with pytest.raises(ValueError, match="expected A"):
+        spatial.spd_solve(jnp.eye(4), jnp.ones(4))
