@@ -1,12 +1,12 @@
-"""Derivatives: check_grads (forward and reverse mode against finite differences) with
-respect to the state AND the model parameters; finite derivatives at singular-looking
-configurations (q = 0, identity quaternions, zero velocity)."""
+"""Derivatives: forward and reverse mode against central differences
+(``conftest.check_derivatives``) with respect to the state AND the model parameters; finite
+derivatives at singular-looking configurations (q = 0, identity quaternions, zero velocity)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from jax.test_util import check_grads
+from conftest import check_derivatives
 from models import get, random_state
 
 import jaxdyn
@@ -22,12 +22,11 @@ def _state(name, seed=0):
 @pytest.mark.parametrize("name", MODELS)
 def test_grads_wrt_state(name):
     model, (q, qd, qdd, tau) = _state(name)
-    kw = dict(order=1, modes=["fwd", "rev"], atol=1e-5, rtol=1e-5, eps=1e-6)
-    check_grads(jax.jit(lambda q, qd, qdd: jaxdyn.inverse_dynamics(model, q, qd, qdd)),
-                (q, qd, qdd), **kw)
-    check_grads(jax.jit(lambda q, qd, tau: jaxdyn.forward_dynamics(model, q, qd, tau)),
-                (q, qd, tau), **kw)
-    check_grads(jax.jit(lambda q: jaxdyn.mass_matrix(model, q)), (q,), **kw)
+    check_derivatives(lambda q, qd, qdd: jaxdyn.inverse_dynamics(model, q, qd, qdd),
+                      (q, qd, qdd))
+    check_derivatives(lambda q, qd, tau: jaxdyn.forward_dynamics(model, q, qd, tau),
+                      (q, qd, tau))
+    check_derivatives(lambda q: jaxdyn.mass_matrix(model, q), (q,))
 
 
 @pytest.mark.parametrize("name", MODELS)
@@ -39,12 +38,9 @@ def test_grads_wrt_model_parameters(name):
         return model.replace(mass=mass, com=com, inertia=0.5 * (inertia + inertia.swapaxes(1, 2)))
 
     params = (model.mass, model.com, model.inertia)
-    kw = dict(order=1, modes=["fwd", "rev"], atol=1e-5, rtol=1e-5, eps=1e-6)
-    check_grads(jax.jit(lambda *p: jaxdyn.inverse_dynamics(with_params(*p), q, qd, qdd)),
-                params, **kw)
-    check_grads(jax.jit(lambda *p: jaxdyn.forward_dynamics(with_params(*p), q, qd, tau)),
-                params, **kw)
-    check_grads(jax.jit(lambda *p: jaxdyn.mass_matrix(with_params(*p), q)), params, **kw)
+    check_derivatives(lambda *p: jaxdyn.inverse_dynamics(with_params(*p), q, qd, qdd), params)
+    check_derivatives(lambda *p: jaxdyn.forward_dynamics(with_params(*p), q, qd, tau), params)
+    check_derivatives(lambda *p: jaxdyn.mass_matrix(with_params(*p), q), params)
 
 
 def test_inverse_dynamics_is_linear_in_inertial_parameters():

@@ -46,9 +46,13 @@ def _autodiff_checks(model, q, qd, qdd, target):
     return out
 
 
-@pytest.mark.parametrize("name", ("planar_2r", "mixed_tree", "panda"))
+@pytest.mark.parametrize("name, dtype", [("mixed_tree", np.float32), ("mixed_tree", np.float64),
+                                         ("planar_2r", np.float64), ("panda", np.float32)],
+                         ids=["mixed_tree-float32", "mixed_tree-float64", "planar_2r-float64",
+                              "panda-float32"])
 def test_against_autodiff_of_kinematics(name, dtype):
-    """Every joint type is in the (floating) mixed tree; the 2R and the Panda are chains."""
+    """Every joint type is in the (floating) mixed tree, checked in both dtypes; the 2R and
+    the Panda are chains, one dtype each (the same code; compile time is the cost)."""
     model = jaxdyn.robots.panda(dtype=dtype) if name == "panda" else get(name, dtype)
     target = model.frame_names[-1]
     states = [random_state(model, s) for s in range(2)]

@@ -8,9 +8,9 @@ MJX's conventions (free-joint velocities, dof order) are converted with
 MJX compiles slowly on the CPU (about 30 s for the 20-body tree), so each model gets ONE
 jitted MJX function returning all four quantities for a vmapped batch of states, compiled
 once per dtype with XLA's backend optimisation level 0 (a third faster to compile, same
-arithmetic up to round-off), and few models: the 2R arm, the double pendulum, the UR5,
-Solo12 (floating base, example-robot-data) and one random tree that is both floating-base
-and 20 bodies deep. jaxdyn's side is one jitted
+arithmetic up to round-off), and few models: the 2R arm (float64), the UR5 (float32), Solo12
+(floating base, example-robot-data; both dtypes) and one random tree that is both
+floating-base and 20 bodies deep (float32). jaxdyn's side is one jitted
 function of its four kernels per model and dtype.
 
 float64: MJX runs in float64 when ``jax_enable_x64`` is on (as in these tests) and the
@@ -35,9 +35,11 @@ mjx = pytest.importorskip("mujoco.mjx")
 NSTATES = 4
 # (The Panda is compared with MuJoCo C in test_mujoco.py; MJX took 70 s per dtype to compile
 # it, the largest single cost of the suite.)
-MODELS = ["planar_2r", "double_pendulum", "ur5", "solo12_floating", "tree20_floating_s2"]
 RTOL = {np.float64: 1e-9, np.float32: 1e-4}
-FLOAT32_ONLY = ("tree20_floating_s2", "ur5")
+#: (model, dtype) pairs: one dtype for all but Solo12 (floating base, both). MJX's compile is
+#: the cost, and every model is compared with MuJoCo C in both dtypes (test_mujoco.py).
+CASES = [("planar_2r", np.float64), ("ur5", np.float32), ("solo12_floating", np.float32),
+         ("solo12_floating", np.float64), ("tree20_floating_s2", np.float32)]
 
 
 _jaxdyn_batched = jax.jit(jax.vmap(jaxdyn_quantities, in_axes=(None, 0, 0, 0, 0)))
@@ -59,7 +61,7 @@ def _x64(dtype):
     return jax.enable_x64(np.dtype(dtype) == np.float64)
 
 
-@pytest.fixture(scope="module", params=MODELS)
+@pytest.fixture(scope="module")
 def case(request):
     model, _, mj_model, _ = tm._case(request.param)  # constraints and passive disabled
     states = tm._random_states(model, 10, NSTATES)
@@ -67,10 +69,9 @@ def case(request):
             "map": MujocoMap(model, mj_model)}
 
 
+@pytest.mark.parametrize("case, dtype", CASES, indirect=["case"],
+                         ids=[f"{m}-{np.dtype(d).name}" for m, d in CASES])
 def test_jaxdyn_matches_mjx(case, dtype):
-    if case["name"] in FLOAT32_ONLY and dtype == np.float64:
-        pytest.skip("float32 only: MJX's compile of this robot is among the suite's largest "
-                    "costs; in float64 it is compared with MuJoCo C (test_mujoco.py)")
     model, mj_model, mm = case["model"], case["mj"], case["map"]
     states = tuple(np.asarray(x, dtype=dtype) for x in case["states"][:4])
     ours = _jaxdyn_batched(model.astype(dtype), *states)
