@@ -189,13 +189,13 @@ def spd_solve(A, b):
     """``A^-1 b`` for symmetric positive-definite A (..., n, n), n = 3 or 6, and b (..., n).
 
     n = 6 by the Schur complement of the lower-right block: with ``A = [[P, Q], [Q^T, R]]``,
-    ``S = P - Q R^-1 Q^T``, ``x1 = S^-1 (b1 - Q R^-1 b2)``, ``x2 = R^-1 (b2 - Q^T x1)``; for
-    a spatial inertia R is ``m 1`` and S the rotational inertia about the centre of mass,
-    both well conditioned. The 3x3 inverses are ``inverse3``.
+    ``S = P - Q R^-1 Q^T``, ``x1 = S^-1 (b1 - Q R^-1 b2)``, ``x2 = R^-1 (b2 - Q^T x1)`` (for
+    one rigid body's spatial inertia, R is ``m 1`` and S its rotational inertia about the
+    centre of mass). The 3x3 inverses are ``inverse3``.
 
     ABA's 6x6 free-joint pivot uses it: LAPACK custom calls there hung XLA's CPU runtime on
-    several forced host devices, and a Cholesky unrolled into scalars made compiles of its
-    derivatives crash (benchmarks/NOTES.md).
+    several forced host devices (benchmarks/NOTES.md). Its error stays within a few ulps times
+    the condition number, as LU's (tests/test_spatial.py), in a few fused vector operations.
     """
     n = A.shape[-1]
     if A.shape[-2:] == (3, 3) and b.shape[-1] == 3:
