@@ -76,7 +76,6 @@ def assert_close(actual, expected, dtype, rtol=None, what=""):
     return err
 
 
-
 def check_derivatives(f, args, modes=("fwd", "rev"), directions=2, eps=1e-6, rtol=1e-6, seed=0):
     """``f``'s derivatives with respect to all of ``args`` (a tuple of float64 arrays or
     pytrees) against central differences along random directions ``t`` of all arguments at once.
@@ -120,6 +119,7 @@ def check_derivatives(f, args, modes=("fwd", "rev"), directions=2, eps=1e-6, rto
                 u_jt = dot(u, jt)
                 assert abs(u_jt - u_jt_rev) <= 1e-10 * max(1.0, abs(u_jt)), (
                     f"direction {k}: <u, jvp(t)> = {u_jt} != <vjp(u), t> = {u_jt_rev}")
+
 
 # --------------------------------------------------------------------------------------------
 # pytest-xdist (make test: -n 2 --dist loadgroup): keep each module on one worker (its
