@@ -1,8 +1,9 @@
-"""jaxdyn against Pinocchio and MJX: the same states, in one process, medians of repeats.
+"""jaxdyn against Pinocchio, MJX, frax and jaxsim: the same states, in one process, medians of
+repeats.
 
     python -m benchmarks.run --help
     python -m benchmarks.run                      # the CPU table (make bench)
-    python -m benchmarks.run --device gpu --batches 1,4096,65536,1048576 --peers mjx
+    python -m benchmarks.run --batches 1,4096,65536,1048576 --peers mjx,frax,jaxsim
 
 Every row: library, kernel, robot, dtype, batch, device, compile seconds (jaxdyn and MJX:
 ``jit(f).lower(...).compile()``, apart from run time), median run seconds over ``--repeats``
@@ -11,14 +12,19 @@ calls, microseconds per state and states per second.
 Kernels: inverse_dynamics, mass_matrix, forward_dynamics, bias_forces, and the derivatives
 d tau / d(q, qd, qdd) (``d_inverse_dynamics``) and d qdd / d(q, qd, tau)
 (``d_forward_dynamics``): ``jaxdyn.inverse_dynamics_derivatives`` and
-``forward_dynamics_derivatives``, in the tangent space of q as Pinocchio's are.
+``forward_dynamics_derivatives``, in the tangent space of q as Pinocchio's are; and
+``grad_inverse_dynamics``, reverse mode through ID: ``vmap(grad(lambda q: sum(ID(q, qd,
+qdd)**2)))`` (jaxdyn and frax), whose compile time is the point of the row.
 
 Peers: Pinocchio (CPU; ``rneaInParallel`` / ``abaInParallel`` on all cores; ``crba``,
 ``nonLinearEffects``, ``computeRNEADerivatives``, ``computeABADerivatives`` looped in Python,
 one call per state) and MJX (``mjx.inverse``; ``qM`` of ``mjx.fwd_position`` as a dense
 ``full_m``; ``mjx.forward`` with constraints disabled; ``qfrc_bias`` of ``mjx.fwd_velocity``).
 MJX runs at most ``--mjx-max-batch`` states on the CPU (it is slow there); its rows say which
-batch they ran.
+batch they ran. frax and jaxsim (``benchmarks/peers.py``: how they load the same URDF and how
+states convert) run at ``--peer-batches``, in the row's dtype, after their float64 values
+matched Pinocchio's on a few states (``max_err_vs_pinocchio`` in each row; a peer that
+disagrees gets a failed row and is not timed).
 """
 
 from __future__ import annotations
@@ -36,9 +42,14 @@ import numpy as np
 
 import jaxdyn
 
+from . import peers
+
 ROOT = os.path.dirname(os.path.abspath(__file__))
 KERNELS = ("inverse_dynamics", "mass_matrix", "forward_dynamics", "bias_forces",
-           "d_inverse_dynamics", "d_forward_dynamics")
+           "d_inverse_dynamics", "d_forward_dynamics", "grad_inverse_dynamics")
+#: Kernels that ``--derivatives-max-batch`` caps.
+DERIVATIVE_KERNELS = ("d_inverse_dynamics", "d_forward_dynamics", "grad_inverse_dynamics")
+PEERS = ("pinocchio", "mjx", *peers.PEERS)
 
 #: name -> (example-robot-data file, floating base). The Panda's fingers (one mimics the
 #: other) are independent joints on every side (nv = 9), as Pinocchio's parser makes them.
@@ -96,6 +107,9 @@ def jaxdyn_kernel(model, kernel: str):
         return lambda q, qd, qdd, tau: jaxdyn.inverse_dynamics_derivatives(m, q, qd, qdd)
     if kernel == "d_forward_dynamics":
         return lambda q, qd, qdd, tau: jaxdyn.forward_dynamics_derivatives(m, q, qd, tau)
+    if kernel == "grad_inverse_dynamics":
+        return lambda q, qd, qdd, tau: jax.grad(
+            lambda q: jnp.sum(jaxdyn.inverse_dynamics(m, q, qd, qdd) ** 2))(q)
     raise ValueError(f"unknown kernel {kernel!r}; kernels: {KERNELS}")
 
 
@@ -124,6 +138,9 @@ def bench_jaxdyn(model, kernel, states, dtype, repeats):
 
 class PinocchioBench:
     """Pinocchio's model of the same robot, states converted once (outside the timing)."""
+
+    KERNELS = ("inverse_dynamics", "mass_matrix", "forward_dynamics", "bias_forces",
+               "d_inverse_dynamics", "d_forward_dynamics")
 
     def __init__(self, name: str, model: jaxdyn.Model, states, threads: int):
         import pinocchio as pin
@@ -277,20 +294,32 @@ def run(args) -> list[dict]:
         if args.partial:  # so that a run killed at a time limit still leaves its rows
             with open(args.partial, "w") as f:
                 json.dump({"rows": rows, "partial": True}, f)
-        print(f"{row['library']:9s} {row['robot']:7s} {row['kernel']:19s} {row['dtype']:8s} "
+        err = row.get("max_err_vs_pinocchio", row.get("max_err"))
+        print(f"{row['library']:9s} {row['robot']:7s} {row['kernel']:21s} {row['dtype']:8s} "
               f"B={row['run_batch']:8d} compile={row.get('compile_s') or 0:6.2f}s "
-              f"{row['per_state_us']:10.3f} us/state", flush=True)
+              f"{row['per_state_us']:10.3f} us/state"
+              + ("" if err is None else f"  (err vs {row['checked_against'].split()[0]} "
+                 f"{err:.1e})"), flush=True)
 
     for robot in args.robots:
         model = load_robot(robot)
         states_all = random_states(model, max(args.batches))
+        rel, floating = ROBOTS[robot]
+        peer_benches = {}  # name -> PeerBench, or the exception that stopped it loading
+        timed = args.peer_batches is None or set(args.batches) & set(args.peer_batches)
+        for name in (p for p in args.peers if p in peers.PEERS and timed):
+            try:
+                peer_benches[name] = peers.PeerBench(name, robot, erd_path(rel), floating,
+                                                     model, states_all, args.kernels, rel)
+            except Exception as e:  # noqa: BLE001 - not installed, no URDF support, ...
+                peer_benches[name] = e
         for batch in args.batches:
             states = [x[:batch] for x in states_all]
             pin_bench = None
             if "pinocchio" in args.peers:
                 pin_bench = PinocchioBench(robot, model, states, args.threads)
             for kernel in args.kernels:
-                if (kernel.startswith("d_") and args.derivatives_max_batch is not None
+                if (kernel in DERIVATIVE_KERNELS and args.derivatives_max_batch is not None
                         and batch > args.derivatives_max_batch):
                     print(f"(skipping {kernel} at B={batch} > --derivatives-max-batch)")
                     continue
@@ -313,20 +342,47 @@ def run(args) -> list[dict]:
                         if out is not None:
                             emit(library="mjx", robot=robot, kernel=kernel, dtype=dtype,
                                  batch=batch, run_batch=mb, compile_s=out[0], run_s=out[1])
-                if pin_bench is not None:
+                    if args.peer_batches is None or batch in args.peer_batches:
+                        for name, pb in peer_benches.items():
+                            bench_peer(rows, emit, name, pb, robot, kernel, states, dtype,
+                                       batch, args.repeats)
+                if pin_bench is not None and kernel in PinocchioBench.KERNELS:
                     r = time_python(pin_bench.run(kernel), args.repeats)
                     emit(library="pinocchio", robot=robot, kernel=kernel, dtype="float64",
                          batch=batch, run_batch=batch, compile_s=None, run_s=r)
     return rows
 
 
-def failed(rows, library, robot, kernel, dtype, batch, error):
-    """A run that could not complete (kept in the JSON as ``error``, left out of tables)."""
-    msg = f"{type(error).__name__}: {str(error).splitlines()[0][:200]}"
-    print(f"{library:9s} {robot:7s} {kernel:19s} {dtype:8s} B={batch:8d} FAILED {msg}",
+def bench_peer(rows, emit, name, pb, robot, kernel, states, dtype, batch, repeats):
+    """One row of frax or jaxsim (``peers.PeerBench``): timed, or failed with the reason (not
+    loaded, an exception, or values that disagree with Pinocchio)."""
+    if isinstance(pb, Exception):
+        failed(rows, name, robot, kernel, dtype, batch, pb)
+        return
+    try:
+        out = pb.bench(kernel, states, dtype, repeats, time_jax)
+    except Exception as e:  # noqa: BLE001 - e.g. out of device memory
+        failed(rows, name, robot, kernel, dtype, batch, e)
+        return
+    if out is None:  # the peer has no such kernel
+        return
+    fields, bad = out
+    if bad:
+        failed(rows, name, robot, kernel, dtype, batch, bad, **fields)
+    else:
+        emit(library=name, robot=robot, kernel=kernel, dtype=dtype, batch=batch,
+             run_batch=batch, **fields)
+
+
+def failed(rows, library, robot, kernel, dtype, batch, error, **fields):
+    """A run that could not complete (kept in the JSON as ``error``, left out of tables);
+    ``error`` an exception or the reason in words."""
+    text = (str(error).splitlines() or [""])[0][:300]
+    msg = text if isinstance(error, str) else f"{type(error).__name__}: {text}"
+    print(f"{library:9s} {robot:7s} {kernel:21s} {dtype:8s} B={batch:8d} FAILED {msg}",
           flush=True)
     rows.append({"library": library, "robot": robot, "kernel": kernel, "dtype": dtype,
-                 "batch": batch, "error": msg})
+                 "batch": batch, "error": msg, **fields})
 
 
 def ratios(rows: list[dict]) -> list[dict]:
@@ -335,7 +391,7 @@ def ratios(rows: list[dict]) -> list[dict]:
     for r in rows:
         if r["library"] != "jaxdyn":
             continue
-        for peer in ("pinocchio", "mjx"):
+        for peer in PEERS:
             dt = "float64" if peer == "pinocchio" else r["dtype"]
             match = [p for p in rows if p["library"] == peer and p["robot"] == r["robot"]
                      and p["kernel"] == r["kernel"] and p["batch"] == r["batch"]
@@ -348,11 +404,17 @@ def ratios(rows: list[dict]) -> list[dict]:
 
 
 def markdown(rows: list[dict], batch: int | None = None) -> str:
+    """jaxdyn's rows with each peer's µs per state and jaxdyn's speed-up over it (x). The frax
+    and jaxsim columns appear where the rows have them."""
+    extra = [p for p in peers.PEERS if any(r["library"] == p for r in rows)]
+    note = "".join(f"; {p}: same dtype" for p in extra) + (
+        ", values checked before timing (the rows' checked_against)" if extra else "")
     lines = [f"Device: {rows[0]['device']}. Microseconds per state (median of repeats); "
              "x = jaxdyn's speed-up over the peer (Pinocchio: float64, all cores for "
-             "ID/FD; MJX: same dtype, batch capped as noted).", "",
+             f"ID/FD; MJX: same dtype, batch capped as noted{note}).", "",
              "| robot | kernel | dtype | batch | jaxdyn µs | compile s | Pinocchio µs | x | "
-             "MJX µs (batch) | x |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "MJX µs (batch) | x |" + "".join(f" {p} µs | x {p} |" for p in extra),
+             "|---|---|---|---|---|---|---|---|---|---|" + "---|---|" * len(extra)]
     for r in rows:
         if r["library"] != "jaxdyn" or (batch is not None and r["batch"] != batch):
             continue
@@ -370,6 +432,10 @@ def markdown(rows: list[dict], batch: int | None = None) -> str:
                   if p else ["-", "-"])
         cells += ([f"{x['per_state_us']:.3g} ({x['run_batch']})",
                    f"{x['per_state_us'] / r['per_state_us']:.0f}"] if x else ["-", "-"])
+        for lib in extra:
+            y = peer(lib, r["dtype"])
+            cells += ([f"{y['per_state_us']:.3g}", f"{y['per_state_us'] / r['per_state_us']:.2f}"]
+                      if y else ["-", "-"])
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -422,7 +488,7 @@ def plot(rows: list[dict], path: str):
     for i, robot in enumerate(robots):
         for j, kernel in enumerate(kernels):
             ax = axes[i][j]
-            for lib in ("jaxdyn", "pinocchio", "mjx"):
+            for lib in ("jaxdyn", *PEERS):
                 for dtype in sorted({r["dtype"] for r in rows}):
                     pts = sorted((r["run_batch"], r["states_per_s"]) for r in rows
                                  if r["library"] == lib and r["robot"] == robot
@@ -453,6 +519,18 @@ def update_readme(table: str, marker: str):
         f.write(head + start + "\n" + table + "\n" + end + tail)
 
 
+def peer_list(s: str) -> list[str]:
+    out = [x for x in s.split(",") if x]
+    unknown = [x for x in out if x not in PEERS]
+    if unknown:
+        raise argparse.ArgumentTypeError(f"unknown peers {unknown}; peers: {list(PEERS)}")
+    return out
+
+
+def batch_list(s: str) -> list[int] | None:
+    return None if s == "all" else [int(x) for x in s.split(",")]
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -462,8 +540,10 @@ def main(argv=None):
     p.add_argument("--batches", default="1,64,4096,65536",
                    type=lambda s: [int(x) for x in s.split(",")])
     p.add_argument("--dtypes", default="float32,float64", type=lambda s: s.split(","))
-    p.add_argument("--peers", default="pinocchio,mjx", type=lambda s: [x for x in s.split(",")
-                                                                       if x])
+    p.add_argument("--peers", default=",".join(PEERS), type=peer_list,
+                   help=f"comma list of {list(PEERS)} ('' for none)")
+    p.add_argument("--peer-batches", default="4096", type=batch_list,
+                   help="batches at which frax and jaxsim run ('all': every batch)")
     p.add_argument("--threads", default=os.cpu_count(), type=int,
                    help="Pinocchio's threads for rneaInParallel/abaInParallel")
     p.add_argument("--mjx-max-batch", default=4096, type=int)

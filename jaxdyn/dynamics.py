@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
 
-from . import spatial, tree
+from . import kernels, spatial, tree
 from .checks import check_external_forces, check_state
 from .joints import motion_subspaces
 from .kinematics import (
@@ -76,6 +76,14 @@ def body_motion(model: Model, q, qd, qdd, gravity=None):
 
 
 def _rnea(model: Model, q, qd, qdd, f_ext=None, gravity=None):
+    """RNEA without armature: the chain kernels where they apply, else the general one."""
+    if kernels.supports(model):
+        return kernels.rnea(model, q, qd, qdd, f_ext, gravity)
+    return _rnea_general(model, q, qd, qdd, f_ext, gravity)
+
+
+def _rnea_general(model: Model, q, qd, qdd, f_ext=None, gravity=None):
+    """RNEA for any joint types (ball joints included), on padded 6 x W joint blocks."""
     layout = joint_layout(model)
     X, S, v, a = body_motion(model, q, qd, qdd, gravity)
 
@@ -145,6 +153,13 @@ def mass_matrix(model: Model, q):
     of its ancestors, with ``Sw`` the dof axes and ``IC`` the subtree inertias in that frame.
     """
     q = check_state(model, q=q)
+    if kernels.supports(model):
+        return kernels.crba(model, q) + jnp.diag(model.armature).astype(q.dtype)
+    return _mass_matrix_general(model, q)
+
+
+def _mass_matrix_general(model: Model, q):
+    """CRBA for any joint types, vectorised over bodies (see ``mass_matrix``)."""
     layout = joint_layout(model)
     R, p = parent_transforms(model, q)
     Rw, pw = world_transforms(model, (R, p))
@@ -185,6 +200,13 @@ def forward_dynamics(model: Model, q, qd, tau, f_ext=None):
     """
     q, qd, tau = check_state(model, q=q, qd=qd, tau=tau)
     f_ext = check_external_forces(model, f_ext)
+    if kernels.supports(model):
+        return kernels.aba(model, q, qd, tau, f_ext)
+    return _forward_dynamics_general(model, q, qd, tau, f_ext)
+
+
+def _forward_dynamics_general(model: Model, q, qd, tau, f_ext=None):
+    """ABA for any joint types, on padded 6 x W joint blocks (free joints apart)."""
     layout = joint_layout(model)
     X = motion_transforms(model, q)
     dtype = X.dtype

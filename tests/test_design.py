@@ -1,6 +1,6 @@
-"""Timing-free guards of the performance design (issue 4): kernels compile once per model
-structure, and the traced program of inverse dynamics does not grow with the number of bodies
-for the traversal each backend uses (tree.BACKEND_STRATEGY)."""
+"""Timing-free guards of the performance design (issues 4 and 15): kernels compile once per
+model structure, and the traced program of inverse dynamics does not grow with the number of
+bodies or branches."""
 
 import jax
 import jax.extend as jex
@@ -10,7 +10,7 @@ import pytest
 from models import get, random_state
 
 import jaxdyn
-from jaxdyn import tree
+from jaxdyn import dynamics, tree
 
 
 def _n_eqns(jaxpr) -> int:
@@ -30,29 +30,36 @@ def _tree(n_bodies: int, shape: str) -> jaxdyn.Model:
     return b.build(np.float64)
 
 
-def _id_size(model, strategy) -> int:
-    old = tree.DEFAULT_STRATEGY
-    tree.DEFAULT_STRATEGY = strategy
+def _id_size(model, fn=None) -> int:
+    """Equations of the traced inverse dynamics (default: the public kernel)."""
+    fn = fn or jaxdyn.inverse_dynamics.__wrapped__
     jax.clear_caches()  # traces are cached per argument structure, not per strategy
     try:
         z = jnp.zeros(model.nv)
-        closed = jax.make_jaxpr(jaxdyn.inverse_dynamics.__wrapped__)(
-            model, jaxdyn.neutral_configuration(model), z, z)
-        return _n_eqns(closed.jaxpr)
+        return _n_eqns(jax.make_jaxpr(fn)(model, jaxdyn.neutral_configuration(model), z, z).jaxpr)
     finally:
-        tree.DEFAULT_STRATEGY = old
         jax.clear_caches()
 
 
-@pytest.mark.parametrize("backend", sorted(set(tree.BACKEND_STRATEGY.values())))
-def test_inverse_dynamics_jaxpr_is_sublinear_in_bodies(backend):
-    """scan (CPU): the program is the same size for 4 or 64 bodies in a chain. levels (GPUs):
-    it grows with the tree's depth, not its bodies, so a star of 64 is no bigger than one of
-    4. A Python loop over bodies ("unrolled") fails this, as the last check shows."""
-    shape = "chain" if backend == "scan" else "star"
-    small, large = (_id_size(_tree(n, shape), backend) for n in (4, 64))
-    assert large <= 1.1 * small, (backend, small, large)
-    unrolled_small, unrolled_large = (_id_size(_tree(n, shape), "unrolled") for n in (4, 64))
+def _general_unrolled(model, q, qd, qdd):
+    """The general (ball-joint capable) RNEA walked by a Python loop over bodies."""
+    old = tree.DEFAULT_STRATEGY
+    tree.DEFAULT_STRATEGY = "unrolled"
+    try:
+        return dynamics._rnea_general(model, q, qd, qdd)
+    finally:
+        tree.DEFAULT_STRATEGY = old
+
+
+@pytest.mark.parametrize("shape", ["chain", "star"])
+def test_inverse_dynamics_jaxpr_is_independent_of_bodies(shape):
+    """The chain kernels (jaxdyn.chains: one scan per pass with a stash for branches) trace to
+    the same program for 4 or 64 bodies, in a chain or in a star of 63 branches. A Python loop
+    over bodies fails this, as the last check shows."""
+    small, large = (_id_size(_tree(n, shape)) for n in (4, 64))
+    assert large <= 1.05 * small, (shape, small, large)
+    unrolled_small, unrolled_large = (_id_size(_tree(n, shape), _general_unrolled)
+                                      for n in (4, 64))
     assert unrolled_large > 5 * unrolled_small  # the guard can fail
 
 
