@@ -11,8 +11,8 @@ kernels.) They take ONE configuration like every kernel; the speed comes under `
   (``jaxdyn.chains``), so compile time grows with branches, not bodies;
 * every 1-dof joint is one step: a revolute joint rotates by ``q`` about its axis, a
   prismatic one translates along it, chosen by constant per-body flags (``rev``, ``pri``), so
-  mixed chains stay one scan. The rotation ``R0 Rj(q)`` is
-  ``c R0 + s R0 [a]x + (1 - c) R0 a a^T`` with the three matrices precomputed from the model.
+  mixed chains stay one scan. The rotation ``R0 Rj(q)`` is Rodrigues'
+  ``R0 + s R0 [a]x + (1 - c) R0 [a]x^2`` with the three matrices precomputed from the model.
 
 Local names follow Featherstone as in ``jaxdyn.dynamics``: ``X = (R, p)`` the body's pose in
 its parent (``X_parent_body``), ``S = (s_ang, s_lin)`` the motion subspace, ``v``/``a`` body
@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
 from . import chains, soa, spatial
 from .model import PRISMATIC, Model
@@ -34,6 +35,15 @@ def supports(model: Model) -> bool:
     return chains.supports(model.parents, model.joint_types)
 
 
+BARRIER = True
+
+
+def _stage(tree):
+    """Materialise ``tree`` (an optimisation barrier) so XLA computes it once rather than
+    again inside every fusion that uses it."""
+    return lax.optimization_barrier(tree) if BARRIER else tree
+
+
 def _plan(model: Model) -> chains.Plan:
     return chains.plan(model.parents, model.joint_types)
 
@@ -42,15 +52,15 @@ def _plan(model: Model) -> chains.Plan:
 
 
 def _joint_data(model: Model, p: chains.Plan, dtype):
-    """Per slot: (R0, R0 [a]x, R0 a a^T, p0, R0 a, flags, S) of the joint."""
+    """Per slot: (R0, R0 [a]x, R0 [a]x^2, p0, R0 a, flags, S) of the joint."""
     R0 = p.bodies(model.joint_rotation.astype(dtype))
     a = p.bodies(model.joint_axis.astype(dtype))
     K1 = R0 @ jax_skew(a)
-    K2 = R0 @ (a[:, :, None] * a[:, None, :])
+    K2 = K1 @ jax_skew(a)
     R0a = jnp.einsum("bij,bj->bi", R0, a)
     pri = np.array([b >= 0 and model.joint_types[b] == PRISMATIC for b in p.slot_body])
     rev = np.array([b >= 0 and model.joint_types[b] != PRISMATIC for b in p.slot_body])
-    return dict(R0=soa.from_array(R0), K1=soa.from_array(K1), K2=soa.from_array(K2),
+    return dict(R0=soa.from_matrix(R0), K1=soa.from_matrix(K1), K2=soa.from_matrix(K2),
                 p0=soa.from_array(p.bodies(model.joint_translation.astype(dtype))),
                 R0a=soa.from_array(R0a), rev=jnp.asarray(rev, dtype),
                 pri=jnp.asarray(pri, dtype),
@@ -72,14 +82,14 @@ def _inertias(model: Model, dtype, p: chains.Plan | None = None, body: int | Non
     pick = (lambda a: a[body]) if p is None else p.bodies
     return soa.body_inertia(pick(model.mass.astype(dtype)),
                             soa.from_array(pick(model.com.astype(dtype))),
-                            soa.from_array(pick(model.inertia.astype(dtype))))
+                            soa.from_matrix(pick(model.inertia.astype(dtype))))
 
 
 def _pose(j, q):
     """``X_parent_body = (R, p)`` of one 1-dof body at its coordinate ``q``."""
     angle = j["rev"] * q
     c, s = jnp.cos(angle), jnp.sin(angle)
-    R = tuple(c * r0 + s * k1 + (1 - c) * k2 for r0, k1, k2 in zip(j["R0"], j["K1"], j["K2"]))
+    R = tuple(r0 + s * k1 + (1 - c) * k2 for r0, k1, k2 in zip(j["R0"], j["K1"], j["K2"]))
     return R, soa.add(j["p0"], soa.scale(j["pri"] * q, j["R0a"]))
 
 
@@ -89,7 +99,7 @@ def _free_pose(model: Model, b: int, q):
     Rj = spatial.quat_to_matrix(q[o + 3:o + 7])
     R0 = model.joint_rotation[b].astype(q.dtype)
     p0 = model.joint_translation[b].astype(q.dtype)
-    return soa.from_array(R0 @ Rj), soa.from_array(R0 @ q[o:o + 3] + p0)
+    return soa.from_matrix(R0 @ Rj), soa.from_array(R0 @ q[o:o + 3] + p0)
 
 
 def _free_motion(x, b, model):
@@ -179,13 +189,13 @@ def rnea(model: Model, q, qd, qdd, f_ext=None, gravity=None):
 
     def forward(x, parent):
         v_p, a_p = parent
-        X = _pose(x["j"], x["q"])
+        X = _stage(_pose(x["j"], x["q"]))
         S = x["j"]["S"]
         vJ = (soa.scale(x["qd"], S[0]), soa.scale(x["qd"], S[1]))
-        v = soa.spatial_add(soa.motion_to_child(X, v_p), vJ)
+        v = _stage(soa.spatial_add(soa.motion_to_child(X, v_p), vJ))
         aJ = (soa.scale(x["qdd"], S[0]), soa.scale(x["qdd"], S[1]))
-        a = soa.spatial_add(soa.spatial_add(soa.motion_to_child(X, a_p), aJ),
-                            soa.cross_motion(v, vJ))
+        a = _stage(soa.spatial_add(soa.spatial_add(soa.motion_to_child(X, a_p), aJ),
+                                   soa.cross_motion(v, vJ)))
         return (v, a), (X, net_wrench(x["I"], v, a, x.get("f_ext")))
 
     def backward(x, f):
@@ -257,7 +267,7 @@ def crba(model: Model, q):
 
     def forward(x, parent):
         Rw_p, pw_p = parent
-        R, pos = _pose(x["j"], x["q"])
+        R, pos = _stage(_pose(x["j"], x["q"]))
         pose = soa.mm(Rw_p, R), soa.add(pw_p, soa.mv(Rw_p, pos))
         return pose, None
 
@@ -333,19 +343,18 @@ def aba(model: Model, q, qd, tau, f_ext=None):
         free.append(dict(X=X, v=v, I=I, pA=bias_force(I, v, fe)))
 
     def velocities(x, v_p):
-        X = _pose(x["j"], x["q"])
+        X = _stage(_pose(x["j"], x["q"]))
         S = x["j"]["S"]
         vJ = (soa.scale(x["qd"], S[0]), soa.scale(x["qd"], S[1]))
-        v = soa.spatial_add(soa.motion_to_child(X, v_p), vJ)
+        v = _stage(soa.spatial_add(soa.motion_to_child(X, v_p), vJ))
         return v, (X, soa.cross_motion(v, vJ), bias_force(x["I"], v, x.get("f_ext")))
 
     def articulate(x, total):
         X, S, c, tau_i, pivot = x
         IA, pA = total
-        U = soa.articulated_times(IA, S)
-        Dinv = 1.0 / (soa.spatial_dot(S, U) + pivot)
-        u = tau_i - soa.spatial_dot(S, pA)
-        Ia = soa.articulated_minus_outer(IA, U, Dinv)
+        U = _stage(soa.articulated_times(IA, S))
+        Dinv, u = _stage((1.0 / (soa.spatial_dot(S, U) + pivot), tau_i - soa.spatial_dot(S, pA)))
+        Ia = _stage(soa.articulated_minus_outer(IA, U, Dinv))
         pa = soa.spatial_add(soa.spatial_add(pA, soa.articulated_times(Ia, c)),
                              (soa.scale(Dinv * u, U[0]), soa.scale(Dinv * u, U[1])))
         up = soa.articulated_to_parent(X, Ia), soa.force_to_parent(X, pa)
@@ -353,7 +362,7 @@ def aba(model: Model, q, qd, tau, f_ext=None):
 
     def accelerate(x, a_p):
         X, S, c, U, Dinv, u = x
-        a = soa.spatial_add(soa.motion_to_child(X, a_p), c)
+        a = _stage(soa.spatial_add(soa.motion_to_child(X, a_p), c))
         qdd = Dinv * (u - soa.spatial_dot(U, a))
         return soa.spatial_add(a, (soa.scale(qdd, S[0]), soa.scale(qdd, S[1]))), qdd
 

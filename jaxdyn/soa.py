@@ -93,10 +93,13 @@ def skew(p):
 
 
 def from_array(a):
-    """A (..., 3) or (..., 3, 3) array to a V3 or M3 of its (...)-shaped entries."""
-    if a.shape[-1] == 3 and a.ndim >= 2 and a.shape[-2] == 3:
-        return tuple(a[..., i, j] for i in range(3) for j in range(3))
+    """A (..., k) array to the k-tuple of its (...)-shaped entries (a V3 for k = 3)."""
     return tuple(a[..., i] for i in range(a.shape[-1]))
+
+
+def from_matrix(a):
+    """A (..., 3, 3) array to the M3 of its (...)-shaped entries."""
+    return tuple(a[..., i, j] for i in range(3) for j in range(3))
 
 
 def to_array(t, shape):
@@ -146,20 +149,6 @@ def outer(a, b, s):
     return tuple(s * a[i] * b[j] for i in range(3) for j in range(3))
 
 
-# ---- rotations -----------------------------------------------------------------------------
-
-
-def axis_rotation(axis, axis_outer, c, s):
-    """Rodrigues ``c 1 + s [a]x + (1 - c) a a^T`` (M3) for a unit axis ``a`` (V3) with
-    ``axis_outer = a a^T`` (S3, model data) and ``c, s`` the angle's cosine and sine."""
-    ax, ay, az = axis
-    t = 1 - c
-    xx, yy, zz, xy, xz, yz = (t * o for o in axis_outer)
-    return (c + xx, xy - s * az, xz + s * ay,
-            xy + s * az, c + yy, yz - s * ax,
-            xz - s * ay, yz + s * ax, c + zz)
-
-
 # ---- spatial vectors (motion, force) -------------------------------------------------------
 
 
@@ -206,11 +195,13 @@ def spatial_dot(a, b):
 
 
 def body_inertia(mass, com, inertia_com):
-    """``(m, h, I_o)`` from the mass, centre of mass (V3) and inertia about it (M3)."""
+    """``(m, h, I_o)`` from the mass, centre of mass (V3) and inertia about it (M3). The
+    off-diagonal entries are averaged with their mirror, so derivatives with respect to the
+    matrix are symmetric."""
     h = scale(mass, com)
     cc = dot(com, com)
-    I = tuple(inertia_com[3 * i + j] + mass * ((cc if i == j else 0.0) - com[i] * com[j])
-              for i, j in _UPPER)
+    I = tuple(0.5 * (inertia_com[3 * i + j] + inertia_com[3 * j + i])
+              + mass * ((cc if i == j else 0.0) - com[i] * com[j]) for i, j in _UPPER)
     return mass, h, I
 
 

@@ -1,0 +1,143 @@
+"""The chain kernels (jaxdyn.kernels, issue 15) against the general ones (jaxdyn.dynamics'
+``_*_general``, checked against Pinocchio and MuJoCo elsewhere) on trees that exercise every
+path of jaxdyn.chains: branches at the root, mid-chain and at a free base, chains of one body,
+prismatic and revolute joints mixed in one chain, two free bodies, external wrenches and
+armature. Plus the scalar algebra's transforms against the 6x6 matrices."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import assert_close
+from models import _inertia, random_state
+
+import jaxdyn
+from jaxdyn import chains, dynamics, kernels, soa, spatial
+
+
+def _tree(kind: str, dtype):
+    rng = np.random.default_rng({"branchy": 3, "floating": 4, "two_free": 5, "three": 6}[kind])
+
+    def body(**kw):
+        kw.setdefault("mass", float(rng.uniform(0.5, 2.0)))
+        kw.setdefault("com", rng.normal(size=3) * 0.1)
+        kw.setdefault("inertia", _inertia(rng))
+        kw.setdefault("xyz", rng.normal(size=3) * 0.2)
+        kw.setdefault("rpy", rng.normal(size=3))
+        return kw
+
+    def axis():
+        a = rng.normal(size=3)
+        return a / np.linalg.norm(a)
+
+    b = jaxdyn.ModelBuilder(gravity=(0.1, -0.2, -9.81), source=kind)
+    if kind == "three":  # three bodies: per-body arrays of shape (3, 3) must not be matrices
+        b.add_body("a", joint="revolute", axis=axis(), **body())
+        b.add_body("b", parent="a", joint="prismatic", axis=axis(), **body())
+        b.add_body("c", parent="a", joint="revolute", axis=(0, 0, 1), **body())
+        return b.build(dtype)
+    root = "free" if kind in ("floating", "two_free") else "revolute"
+    placement = dict(xyz=(0, 0, 0), rpy=(0, 0, 0)) if root == "free" else {}
+    b.add_body("base", joint=root, axis=axis(), armature=0.1, **body(**placement))
+    joints = ["revolute", "prismatic", "continuous", "revolute", "revolute", "prismatic"]
+    parents = ["base", "l0", "l1", "l1", "base", "l4"]  # branches at l1 and at the base
+    for i, (jt, parent) in enumerate(zip(joints, parents)):
+        b.add_body(f"l{i}", parent=parent, joint=jt, axis=axis(), armature=0.01 * i, **body())
+    b.add_body("tip", parent="l5", joint="fixed", **body())
+    b.add_body("single", parent="l3", joint="revolute", axis=axis(), **body())
+    if kind == "two_free":
+        b.add_body("ball2", joint="free", **body(xyz=(0, 0, 0), rpy=(0, 0, 0)))
+        b.add_body("ball2_arm", parent="ball2", joint="revolute", axis=axis(), **body())
+    return b.build(dtype)
+
+
+KINDS = ("branchy", "floating", "two_free", "three")
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_chain_kernels_match_general_kernels(kind, dtype):
+    model = _tree(kind, dtype)
+    assert kernels.supports(model)
+    f_ext = np.random.default_rng(1).normal(size=(model.nbodies, 6))
+    for seed in range(2):
+        q, qd, qdd, tau = random_state(model, seed)
+        args = [jnp.asarray(x, dtype) for x in (q, qd, qdd, tau)]
+        q, qd, qdd, tau = args
+        fe = jnp.asarray(f_ext, dtype)
+        assert_close(jax.jit(kernels.rnea)(model, q, qd, qdd, fe),
+                     jax.jit(dynamics._rnea_general)(model, q, qd, qdd, fe), dtype, what="rnea")
+        assert_close(jax.jit(kernels.crba)(model, q) + jnp.diag(model.armature),
+                     jax.jit(dynamics._mass_matrix_general)(model, q), dtype, what="crba")
+        assert_close(jax.jit(kernels.aba)(model, q, qd, tau, fe),
+                     jax.jit(dynamics._forward_dynamics_general)(model, q, qd, tau, fe), dtype,
+                     rtol=50 * (1e-10 if dtype == np.float64 else 1e-4), what="aba")
+
+
+def test_batched_and_differentiated_kernels_match(dtype=np.float64):
+    """vmap and grad through the scans with a stash agree with the general kernels."""
+    model = _tree("two_free", dtype)
+    states = [random_state(model, s) for s in range(4)]
+    q, qd, qdd, _ = (jnp.asarray(np.stack([s[k] for s in states])) for k in range(4))
+    new = jax.jit(jax.vmap(lambda *a: kernels.rnea(model, *a)))(q, qd, qdd)
+    old = jax.jit(jax.vmap(lambda *a: dynamics._rnea_general(model, *a)))(q, qd, qdd)
+    assert_close(new, old, dtype)
+
+    def loss(fn, m):
+        return jnp.sum(jax.vmap(lambda *a: fn(m, *a))(q, qd, qdd) ** 2)
+
+    g_new = jax.jit(jax.grad(lambda m: loss(kernels.rnea, m)))(model)
+    g_old = jax.jit(jax.grad(lambda m: loss(dynamics._rnea_general, m)))(model)
+    for name in ("mass", "com", "joint_translation", "joint_axis"):
+        assert_close(getattr(g_new, name), getattr(g_old, name), dtype, what=name)
+    # Only symmetric perturbations of an inertia are physical: compare the symmetric parts
+    # (the chain kernels read the upper triangle averaged with the lower one).
+    sym = lambda g: 0.5 * (g + jnp.swapaxes(g, -1, -2))
+    assert_close(sym(g_new.inertia), sym(g_old.inertia), dtype, what="inertia")
+
+
+def test_plan_layout():
+    """Slots follow chains; roots read the stash, branches write it."""
+    model = _tree("branchy", np.float64)
+    p = chains.plan(model.parents, model.joint_types)
+    names = [model.body_names[b] for b in p.slot_body]
+    assert sorted(names) == sorted(model.body_names)
+    for s, b in enumerate(p.slot_body):
+        parent = model.parents[b]
+        continues = s > 0 and p.slot_body[s - 1] == parent
+        assert (p.src[s] < 0) == continues, names[s]
+    ball = jaxdyn.ModelBuilder()
+    ball.add_body("a", joint="ball", mass=1.0, inertia=np.eye(3))
+    ball = ball.build(np.float64)
+    assert not kernels.supports(ball)  # ball joints take the general kernels
+
+
+def test_scalar_transforms_match_matrices():
+    rng = np.random.default_rng(0)
+    R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    R *= np.sign(np.linalg.det(R))
+    p = rng.normal(size=3)
+    X6 = np.asarray(spatial.motion_transform_matrix((jnp.asarray(R), jnp.asarray(p))))
+    X = (soa.from_matrix(jnp.asarray(R)), soa.from_array(jnp.asarray(p)))
+    m = rng.normal(size=6)
+    as6 = lambda t: np.concatenate([np.asarray(t[0]), np.asarray(t[1])])
+    split = lambda v: (tuple(jnp.asarray(v[:3])), tuple(jnp.asarray(v[3:])))
+    np.testing.assert_allclose(as6(soa.motion_to_child(X, split(m))), X6 @ m, atol=1e-12)
+    np.testing.assert_allclose(as6(soa.force_to_parent(X, split(m))), X6.T @ m, atol=1e-12)
+    mass, com, Ic = 1.3, rng.normal(size=3) * 0.2, _inertia(rng)
+    I6 = np.asarray(spatial.spatial_inertia(mass, jnp.asarray(com), jnp.asarray(Ic)))
+    I = soa.body_inertia(jnp.asarray(mass), soa.from_array(jnp.asarray(com)),
+                         soa.from_matrix(jnp.asarray(Ic)))
+    np.testing.assert_allclose(np.asarray(soa.articulated_to_array(soa.articulated(I))), I6,
+                               atol=1e-12)
+    np.testing.assert_allclose(as6(soa.inertia_times(I, split(m))), I6 @ m, atol=1e-12)
+    parent = X6.T @ I6 @ X6
+    np.testing.assert_allclose(
+        np.asarray(soa.articulated_to_array(soa.articulated(soa.inertia_to_parent(X, I)))),
+        parent, atol=1e-12)
+    A = rng.normal(size=(6, 6))
+    IA6 = A @ A.T
+    IA = (soa.sym_of(soa.from_matrix(jnp.asarray(IA6[:3, :3]))),
+          soa.from_matrix(jnp.asarray(IA6[:3, 3:])),
+          soa.sym_of(soa.from_matrix(jnp.asarray(IA6[3:, 3:]))))
+    np.testing.assert_allclose(np.asarray(soa.articulated_to_array(
+        soa.articulated_to_parent(X, IA))), X6.T @ IA6 @ X6, atol=1e-12)
