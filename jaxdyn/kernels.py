@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 import numpy as np
-from jax import lax
 
 from . import chains, soa, spatial
 from .model import PRISMATIC, Model
@@ -33,15 +32,6 @@ from .model import PRISMATIC, Model
 def supports(model: Model) -> bool:
     """Whether these kernels take ``model`` (1-dof joints and free-joint roots only)."""
     return chains.supports(model.parents, model.joint_types)
-
-
-BARRIER = True
-
-
-def _stage(tree):
-    """Materialise ``tree`` (an optimisation barrier) so XLA computes it once rather than
-    again inside every fusion that uses it."""
-    return lax.optimization_barrier(tree) if BARRIER else tree
 
 
 def _plan(model: Model) -> chains.Plan:
@@ -189,12 +179,12 @@ def rnea(model: Model, q, qd, qdd, f_ext=None, gravity=None):
 
     def forward(x, parent):
         v_p, a_p = parent
-        X = _stage(_pose(x["j"], x["q"]))
+        X = (_pose(x["j"], x["q"]))
         S = x["j"]["S"]
         vJ = (soa.scale(x["qd"], S[0]), soa.scale(x["qd"], S[1]))
-        v = _stage(soa.spatial_add(soa.motion_to_child(X, v_p), vJ))
+        v = (soa.spatial_add(soa.motion_to_child(X, v_p), vJ))
         aJ = (soa.scale(x["qdd"], S[0]), soa.scale(x["qdd"], S[1]))
-        a = _stage(soa.spatial_add(soa.spatial_add(soa.motion_to_child(X, a_p), aJ),
+        a = (soa.spatial_add(soa.spatial_add(soa.motion_to_child(X, a_p), aJ),
                                    soa.cross_motion(v, vJ)))
         return (v, a), (X, net_wrench(x["I"], v, a, x.get("f_ext")))
 
@@ -231,9 +221,9 @@ def _free_axes(X):
     return axes
 
 
-def _mass_matrix_pattern(model: Model, p: chains.Plan):
-    """Static (i, j) dof pairs with i <= j and i's body j's body or one of its ancestors, and
-    for each entry of the (nv, nv) matrix its pair (or the zero slot ``len(pairs)``)."""
+def _mass_matrix_pattern(model: Model) -> np.ndarray:
+    """(nv, nv) static mask of the upper triangle's structural nonzeros: ``i <= j`` and dof
+    ``i``'s body is dof ``j``'s body or one of its ancestors."""
     nb = model.nbodies
     anc = np.eye(nb, dtype=bool)
     for j in range(nb):
@@ -244,11 +234,7 @@ def _mass_matrix_pattern(model: Model, p: chains.Plan):
     body = np.zeros(model.nv, np.int32)
     for b in range(nb):
         body[model.v_slice(b)] = b
-    ii, jj = np.nonzero(anc[body][:, body] & np.triu(np.ones((model.nv, model.nv), bool)))
-    entry = np.full((model.nv, model.nv), len(ii), np.int32)
-    entry[ii, jj] = np.arange(len(ii))
-    entry[jj, ii] = np.arange(len(ii))
-    return ii, jj, entry
+    return anc[body][:, body] & np.triu(np.ones((model.nv, model.nv), bool))
 
 
 def crba(model: Model, q):
@@ -267,7 +253,7 @@ def crba(model: Model, q):
 
     def forward(x, parent):
         Rw_p, pw_p = parent
-        R, pos = _stage(_pose(x["j"], x["q"]))
+        R, pos = (_pose(x["j"], x["q"]))
         pose = soa.mm(Rw_p, R), soa.add(pw_p, soa.mv(Rw_p, pos))
         return pose, None
 
@@ -303,12 +289,13 @@ def crba(model: Model, q):
         Sc, Fc = flat(S_chain), flat(F_chain)
         Sd = Sc if Sd is None else [jnp.concatenate([a, b]) for a, b in zip(Sd, Sc)]
         Fd = Fc if Fd is None else [jnp.concatenate([a, b]) for a, b in zip(Fd, Fc)]
-    dof_of = _dof_order(model, p)  # dof -> concat position
-    Sd = [a[dof_of] for a in Sd]
-    Fd = [a[dof_of] for a in Fd]
-    ii, jj, entry = _mass_matrix_pattern(model, p)
-    vals = sum(s[ii] * f[jj] for s, f in zip(Sd, Fd))
-    return jnp.concatenate([vals, jnp.zeros(1, dtype)])[entry]
+    # Sw and F as (nv, 6) in dof order; M = Sw F^T on the pairs, mirrored. One small dot per
+    # state: XLA batches it well (Talos: 6 against 16 µs/state for the gathered pair products,
+    # docs/kernels.md), unlike the 6x6 products of the traversal.
+    dof_of = _dof_order(model, p)
+    Sw, F = (jnp.stack([a[dof_of] for a in cols], -1) for cols in (Sd, Fd))
+    upper = jnp.where(_mass_matrix_pattern(model), Sw @ F.T, 0.0)
+    return upper + jnp.triu(upper, 1).T
 
 
 # ---- ABA -----------------------------------------------------------------------------------
@@ -343,18 +330,18 @@ def aba(model: Model, q, qd, tau, f_ext=None):
         free.append(dict(X=X, v=v, I=I, pA=bias_force(I, v, fe)))
 
     def velocities(x, v_p):
-        X = _stage(_pose(x["j"], x["q"]))
+        X = (_pose(x["j"], x["q"]))
         S = x["j"]["S"]
         vJ = (soa.scale(x["qd"], S[0]), soa.scale(x["qd"], S[1]))
-        v = _stage(soa.spatial_add(soa.motion_to_child(X, v_p), vJ))
+        v = (soa.spatial_add(soa.motion_to_child(X, v_p), vJ))
         return v, (X, soa.cross_motion(v, vJ), bias_force(x["I"], v, x.get("f_ext")))
 
     def articulate(x, total):
         X, S, c, tau_i, pivot = x
         IA, pA = total
-        U = _stage(soa.articulated_times(IA, S))
-        Dinv, u = _stage((1.0 / (soa.spatial_dot(S, U) + pivot), tau_i - soa.spatial_dot(S, pA)))
-        Ia = _stage(soa.articulated_minus_outer(IA, U, Dinv))
+        U = (soa.articulated_times(IA, S))
+        Dinv, u = ((1.0 / (soa.spatial_dot(S, U) + pivot), tau_i - soa.spatial_dot(S, pA)))
+        Ia = (soa.articulated_minus_outer(IA, U, Dinv))
         pa = soa.spatial_add(soa.spatial_add(pA, soa.articulated_times(Ia, c)),
                              (soa.scale(Dinv * u, U[0]), soa.scale(Dinv * u, U[1])))
         up = soa.articulated_to_parent(X, Ia), soa.force_to_parent(X, pa)
@@ -362,7 +349,7 @@ def aba(model: Model, q, qd, tau, f_ext=None):
 
     def accelerate(x, a_p):
         X, S, c, U, Dinv, u = x
-        a = _stage(soa.spatial_add(soa.motion_to_child(X, a_p), c))
+        a = (soa.spatial_add(soa.motion_to_child(X, a_p), c))
         qdd = Dinv * (u - soa.spatial_dot(U, a))
         return soa.spatial_add(a, (soa.scale(qdd, S[0]), soa.scale(qdd, S[1]))), qdd
 
