@@ -30,7 +30,6 @@ from .model import CONTINUOUS, FREE, PRISMATIC, REVOLUTE
 ONE_DOF = (REVOLUTE, CONTINUOUS, PRISMATIC)
 
 tree_map = jax.tree_util.tree_map
-UNROLL = 1
 
 
 class Plan:
@@ -134,7 +133,7 @@ def _scan(body, init, xs, reverse=False):
         treedef.append(td)
         return carry, jnp.stack(leaves) if leaves else None
 
-    carry, ys = lax.scan(packed, init, xs, reverse=reverse, unroll=UNROLL)
+    carry, ys = lax.scan(packed, init, xs, reverse=reverse)
     leaves = [] if ys is None else list(jnp.moveaxis(ys, 1, 0))
     return carry, jax.tree_util.tree_unflatten(treedef[0], leaves)
 

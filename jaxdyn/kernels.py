@@ -373,9 +373,10 @@ def aba(model: Model, q, qd, tau, f_ext=None):
         o = model.v_offsets[b]
         IA_a = soa.articulated_times(IA, a_locked)
         rhs = [t - f - g for t, f, g in zip(tau[o:o + 6], pA[0] + pA[1], IA_a[0] + IA_a[1])]
-        D = soa.articulated_to_array(IA) + jnp.diag(arm[o:o + 6])
-        qf = spatial.spd_solve(D, jnp.stack(rhs))
-        qf = tuple(qf[i] for i in range(6))
+        D = soa.articulated_rows(IA)
+        for i in range(6):
+            D[i][i] = D[i][i] + arm[o + i]
+        qf = tuple(soa.cholesky_solve(D, rhs))
         free_qdd.append(qf)
         free_a.append(soa.spatial_add(a_locked, (qf[:3], qf[3:])))
 

@@ -265,10 +265,33 @@ def articulated_to_parent(X, IA):
     return A, add(B, PC), C
 
 
+def articulated_rows(IA):
+    """A symmetric spatial matrix as 6 rows of 6 scalars."""
+    A, B, C = IA
+    Af, Bt, Cf = sym_full(A), transpose(B), sym_full(C)
+    return ([list(Af[3 * i:3 * i + 3] + B[3 * i:3 * i + 3]) for i in range(3)]
+            + [list(Bt[3 * i:3 * i + 3] + Cf[3 * i:3 * i + 3]) for i in range(3)])
+
+
 def articulated_to_array(IA):
     """A symmetric spatial matrix as a (..., 6, 6) array."""
-    A, B, C = IA
-    top = [sym_full(A)[3 * i:3 * i + 3] + B[3 * i:3 * i + 3] for i in range(3)]
-    Bt = transpose(B)
-    bottom = [Bt[3 * i:3 * i + 3] + sym_full(C)[3 * i:3 * i + 3] for i in range(3)]
-    return jnp.stack([jnp.stack(row, axis=-1) for row in top + bottom], axis=-2)
+    return jnp.stack([jnp.stack(row, axis=-1) for row in articulated_rows(IA)], axis=-2)
+
+
+def cholesky_solve(A, b):
+    """``A^-1 b`` for a symmetric positive-definite n x n ``A`` given as rows of scalars
+    (lists), by an unrolled Cholesky factorisation: a few dozen scalar operations, no LAPACK
+    call and no small batched matrices (a free root's 6x6 ABA pivot)."""
+    n = len(b)
+    L = [[None] * n for _ in range(n)]
+    for i in range(n):
+        for j in range(i + 1):
+            s = A[i][j] - sum(L[i][k] * L[j][k] for k in range(j))
+            L[i][j] = jnp.sqrt(s) if i == j else s / L[j][j]
+    y = []
+    for i in range(n):
+        y.append((b[i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i])
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = (y[i] - sum(L[k][i] * x[k] for k in range(i + 1, n))) / L[i][i]
+    return x
