@@ -34,7 +34,7 @@ def main():
         }
         for kernel, (args, chain, general) in pairs.items():
             for name, fn in (("chain", chain), ("general", general)):
-                f = jax.jit(jax.vmap(lambda *s, fn=fn: fn(m, *s)))
+                f = jax.jit(jax.vmap(lambda *s, fn=fn, m=m: fn(m, *s)))
                 t = time.perf_counter()
                 c = f.lower(*args).compile()
                 tc = time.perf_counter() - t
