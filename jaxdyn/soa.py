@@ -247,19 +247,26 @@ def articulated_minus_outer(IA, U, s):
     return (sub(A, outer_sym(u1, u1, s)), sub(B, outer(u1, u2, s)), sub(C, outer_sym(u2, u2, s)))
 
 
+def _cross_columns(p, M):
+    """``[p]x M`` (M3): ``p`` crossed with each column of ``M``."""
+    cols = [cross(p, (M[j], M[3 + j], M[6 + j])) for j in range(3)]
+    return tuple(cols[j][i] for i in range(3) for j in range(3))
+
+
 def articulated_to_parent(X, IA):
     """``X^T IA X``: a symmetric spatial inertia from the child's frame to the parent's.
 
     Rotate the blocks (``R A R^T`` ...), then shift by ``P = [p]x``:
-    ``A + P B^T + B P^T - P C P``, ``B + P C``, ``C``.
+    ``A + P B^T + B P^T - P C P``, ``B + P C``, ``C`` (the products with ``P`` as cross
+    products: no multiplications by its zeros).
     """
     R, p = X
     A, B, C = IA
     A, B, C = rotate_sym(R, A), mmt(mm(R, B), R), rotate_sym(R, C)
-    P = skew(p)
-    PC = mm(P, sym_full(C))
-    PBt = mmt(P, B)
-    PCP = mm(PC, P)
+    PC = _cross_columns(p, sym_full(C))
+    PBt = _cross_columns(p, transpose(B))
+    # P C P = -(P (P C)^T)^T, and P C P is symmetric: -P (P C)^T.
+    PCP = tuple(-x for x in _cross_columns(p, transpose(PC)))
     A = tuple(A[k] + PBt[3 * i + j] + PBt[3 * j + i] - PCP[3 * i + j]
               for k, (i, j) in enumerate(_UPPER))
     return A, add(B, PC), C
