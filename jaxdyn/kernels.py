@@ -7,8 +7,9 @@ with ball joints, or free joints below another body, use ``jaxdyn.dynamics``' ge
 kernels.) They take ONE configuration like every kernel; the speed comes under ``jax.vmap``:
 
 * arithmetic on scalars (``jaxdyn.soa``), so each operation is elementwise on the batch;
-* each chain of the tree is one ``lax.scan`` carrying only the previous body's state
-  (``jaxdyn.chains``), so compile time grows with branches, not bodies;
+* the tree is walked as chains laid end to end in ONE ``lax.scan`` per pass, carrying only
+  the previous body's state and a small stash for branch points (``jaxdyn.chains``), so the
+  program does not grow with bodies or branches;
 * every 1-dof joint is one step: a revolute joint rotates by ``q`` about its axis, a
   prismatic one translates along it, chosen by constant per-body flags (``rev``, ``pri``), so
   mixed chains stay one scan. The rotation ``R0 Rj(q)`` is Rodrigues'
@@ -22,6 +23,7 @@ twist/acceleration, ``f`` wrench, ``IA``/``pA`` articulated inertia/bias force, 
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -38,32 +40,25 @@ def _plan(model: Model) -> chains.Plan:
     return chains.plan(model.parents, model.joint_types)
 
 
-# ---- model data, per body in plan order (no state: computed once, not per configuration) ---
+# ---- model data per slot (no state: computed once per call, not per configuration) -------
 
 
 def _joint_data(model: Model, p: chains.Plan, dtype):
     """Per slot: (R0, R0 [a]x, R0 [a]x^2, p0, R0 a, flags, S) of the joint."""
     R0 = p.bodies(model.joint_rotation.astype(dtype))
     a = p.bodies(model.joint_axis.astype(dtype))
-    K1 = R0 @ jax_skew(a)
-    K2 = K1 @ jax_skew(a)
+    skew = jax.vmap(spatial.skew)(a)
+    K1 = R0 @ skew
+    K2 = K1 @ skew
     R0a = jnp.einsum("bij,bj->bi", R0, a)
-    pri = np.array([b >= 0 and model.joint_types[b] == PRISMATIC for b in p.slot_body])
-    rev = np.array([b >= 0 and model.joint_types[b] != PRISMATIC for b in p.slot_body])
+    pri = np.array([model.joint_types[b] == PRISMATIC for b in p.slot_body], dtype=bool)
+    rev = ~pri
     return dict(R0=soa.from_matrix(R0), K1=soa.from_matrix(K1), K2=soa.from_matrix(K2),
                 p0=soa.from_array(p.bodies(model.joint_translation.astype(dtype))),
                 R0a=soa.from_array(R0a), rev=jnp.asarray(rev, dtype),
                 pri=jnp.asarray(pri, dtype),
                 S=(soa.from_array(jnp.where(pri[:, None], 0.0, a)),
                    soa.from_array(jnp.where(pri[:, None], a, 0.0))))
-
-
-def jax_skew(a):
-    """[a]x of (n, 3) axes: (n, 3, 3)."""
-    z = jnp.zeros_like(a[:, 0])
-    return jnp.stack([jnp.stack([z, -a[:, 2], a[:, 1]], -1),
-                      jnp.stack([a[:, 2], z, -a[:, 0]], -1),
-                      jnp.stack([-a[:, 1], a[:, 0], z], -1)], -2)
 
 
 def _inertias(model: Model, dtype, p: chains.Plan | None = None, body: int | None = None):

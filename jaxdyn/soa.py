@@ -3,7 +3,7 @@
 Every quantity of ONE configuration is a tuple of scalar arrays, so that under ``jax.vmap``
 each operation is elementwise on a (B,) vector of the batch (structure of arrays): no minor
 axes of 3 or 6 for the CPU to vectorise badly, no small matrix products for XLA to lower as
-batched dots. (benchmarks/NOTES.md and docs/kernels.md have the measurements.)
+batched dots. (docs/kernels.md has the measurements.)
 
 Types (all tuples of arrays of one shape, the per-configuration "scalar"):
 

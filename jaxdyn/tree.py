@@ -1,4 +1,8 @@
-"""How the kinematic tree is walked: the one place that decides it.
+"""How the general kernels walk the kinematic tree.
+
+The dynamics kernels of models with 1-dof joints and free roots walk it as chains
+(``jaxdyn.chains``); this module serves the general kernels (ball joints), kinematics and the
+other modules that work on 6x6 matrices per body.
 
 Kernels express per-body math as small functions of ONE body's data; the passes here apply
 them root-to-leaves or leaves-to-root over arrays with a leading body axis. Everything that
