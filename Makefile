@@ -4,6 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP_CORE := $(VENV)/.stamp-core
 STAMP_TEST := $(VENV)/.stamp-test
+STAMP_BENCH := $(VENV)/.stamp-bench
 
 .PHONY: demo test lint bench clean
 
@@ -32,8 +33,13 @@ PYTEST_WORKERS ?= 2
 test: $(STAMP_TEST) lint
 	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadgroup
 
-# The CPU benchmark against Pinocchio and MJX (benchmarks/results/cpu.json, .png, README table).
-bench: $(STAMP_TEST)
+$(STAMP_BENCH): pyproject.toml $(STAMP_TEST)
+	$(BIN)/python -m pip install -q -e ".[mujoco,test,examples,bench]"
+	touch $@
+
+# The CPU benchmark against Pinocchio, MJX, frax and jaxsim (benchmarks/results/cpu.json, .png,
+# README table).
+bench: $(STAMP_BENCH)
 	$(BIN)/python -m benchmarks.run --readme cpu --mjx-batches 4096 --mjx-max-batch 256 --mjx-dtypes float32 --derivatives-max-batch 4096
 
 clean:
