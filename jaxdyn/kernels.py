@@ -27,7 +27,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import chains, soa, spatial
+from . import chains, soa, spatial, tree
+from .kinematics import joint_layout
 from .model import PRISMATIC, Model
 
 
@@ -219,17 +220,8 @@ def _free_axes(X):
 def _mass_matrix_pattern(model: Model) -> np.ndarray:
     """(nv, nv) static mask of the upper triangle's structural nonzeros: ``i <= j`` and dof
     ``i``'s body is dof ``j``'s body or one of its ancestors."""
-    nb = model.nbodies
-    anc = np.eye(nb, dtype=bool)
-    for j in range(nb):
-        k = model.parents[j]
-        while k >= 0:
-            anc[k, j] = True
-            k = model.parents[k]
-    body = np.zeros(model.nv, np.int32)
-    for b in range(nb):
-        body[model.v_slice(b)] = b
-    return anc[body][:, body] & np.triu(np.ones((model.nv, model.nv), bool))
+    body = joint_layout(model).dof_body
+    return tree.ancestor_mask(model)[body][:, body] & np.triu(np.ones((model.nv,) * 2, bool))
 
 
 def crba(model: Model, q):
