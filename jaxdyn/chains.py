@@ -116,10 +116,10 @@ def plan(parents: tuple[int, ...], joint_types: tuple[str, ...]) -> Plan:
 
 def _packer(example):
     """``(pack, unpack)`` between a pytree of equal-shaped scalars and one stacked array."""
-    leaves, treedef = jax.tree_util.tree_flatten(example)
+    treedef = jax.tree_util.tree_structure(example)
     pack = lambda tree: jnp.stack(jax.tree_util.tree_leaves(tree))
     unpack = lambda a: jax.tree_util.tree_unflatten(treedef, list(a))
-    return pack, unpack, len(leaves)
+    return pack, unpack
 
 
 def _scan(body, init, xs, reverse=False):
@@ -153,7 +153,7 @@ def forward(p: Plan, step, inputs, world, free_values=()):
     """
     if not p.size:
         return None, None
-    pack, unpack, n = _packer(world)
+    pack, unpack = _packer(world)
     zero = jnp.zeros_like(pack(world))
     stash = jnp.stack([pack(world)] + [pack(v) for v in free_values]
                       + [zero] * (p.stash_size - 1 - len(free_values)))
@@ -193,7 +193,7 @@ def backward(p: Plan, step, inputs, values):
     if not p.size:
         return None, None, [None] * len(p.free)
     example = tree_map(lambda a: a[0], values)
-    pack, unpack, n = _packer(example)
+    pack, unpack = _packer(example)
     zero = jnp.zeros_like(pack(example))
     acc = jnp.zeros((p.stash_size,) + zero.shape, zero.dtype)
 

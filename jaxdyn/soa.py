@@ -102,11 +102,6 @@ def from_matrix(a):
     return tuple(a[..., i, j] for i in range(3) for j in range(3))
 
 
-def to_array(t, shape):
-    """A tuple of scalars back to an array of ``shape`` (row-major)."""
-    return jnp.stack(t, axis=-1).reshape(jnp.shape(t[0]) + shape)
-
-
 # ---- symmetric 3x3 -------------------------------------------------------------------------
 
 _SYM = ((0, 3, 4), (3, 1, 5), (4, 5, 2))  # S3 slot of entry (i, j)
@@ -137,11 +132,9 @@ def rotate_sym(R, S):
                  for i, j in _UPPER)
 
 
-def outer_sym(a, b, s):
-    """``s (a b^T + b a^T) / 2`` as an S3 (``s a a^T`` when ``a is b``)."""
-    if a is b:
-        return tuple(s * a[i] * a[j] for i, j in _UPPER)
-    return tuple(0.5 * s * (a[i] * b[j] + b[i] * a[j]) for i, j in _UPPER)
+def outer_sym(a, s):
+    """``s a a^T`` as an S3."""
+    return tuple(s * a[i] * a[j] for i, j in _UPPER)
 
 
 def outer(a, b, s):
@@ -244,7 +237,7 @@ def articulated_minus_outer(IA, U, s):
     """``IA - s U U^T`` for a spatial vector ``U``."""
     A, B, C = IA
     u1, u2 = U
-    return (sub(A, outer_sym(u1, u1, s)), sub(B, outer(u1, u2, s)), sub(C, outer_sym(u2, u2, s)))
+    return (sub(A, outer_sym(u1, s)), sub(B, outer(u1, u2, s)), sub(C, outer_sym(u2, s)))
 
 
 def _cross_columns(p, M):
