@@ -122,20 +122,71 @@ def _packer(example):
     return pack, unpack
 
 
+@jax.tree_util.register_pytree_node_class
+class Stacked:
+    """A pytree of equal-shaped per-step arrays kept as ONE array ``data`` of shape
+    (steps, leaves, ...): what a pass returns. Passed on to another pass it is sliced as one
+    array per step (and unstacked inside the step); ``tree()`` gives the pytree of (steps, ...)
+    arrays, ``s[i]`` the ``i``-th element of a tuple-valued tree, still stacked.
+
+    Keeping leaves together matters for XLA (CPU): every separate array a loop reads, writes
+    or carries is its own fusion, and compile time grows with the number of fusions."""
+
+    def __init__(self, data, treedef):
+        self.data, self.treedef = data, treedef
+
+    def tree_flatten(self):
+        return (self.data,), self.treedef
+
+    @classmethod
+    def tree_unflatten(cls, treedef, children):
+        return cls(children[0], treedef)
+
+    def tree(self):
+        """The pytree of (steps, ...) arrays."""
+        return jax.tree_util.tree_unflatten(self.treedef, list(jnp.moveaxis(self.data, 1, 0)))
+
+    def __getitem__(self, i):
+        children = self.treedef.children()
+        start = sum(c.num_leaves for c in children[:i])
+        return Stacked(self.data[:, start:start + children[i].num_leaves], children[i])
+
+
+def _is_stacked(a):
+    return isinstance(a, Stacked)
+
+
+def _unstack_step(x):
+    """Inside a scan step: every ``Stacked`` of ``x`` (one step's (leaves, ...) slice) as its
+    pytree."""
+    return tree_map(lambda a: jax.tree_util.tree_unflatten(a.treedef, list(a.data))
+                    if _is_stacked(a) else a, x, is_leaf=_is_stacked)
+
+
+def _first(x):
+    """Step 0 of per-step pytree ``x`` (which may hold ``Stacked`` parts)."""
+    return _unstack_step(tree_map(lambda a: Stacked(a.data[0], a.treedef) if _is_stacked(a)
+                                  else a[0], x, is_leaf=_is_stacked))
+
+
 def _scan(body, init, xs, reverse=False):
-    """``lax.scan`` whose per-step outputs leave stacked in one array (each separate output
-    would be its own in-place update, a fusion, in XLA's while body)."""
-    treedef = []
+    """``lax.scan`` whose groups of per-step outputs (a tuple of pytrees of scalars) leave as
+    one ``Stacked`` each: separate arrays would each be their own fusion in XLA's while body.
+    Steps see the ``Stacked`` parts of ``xs`` unstacked."""
+    treedefs = []
 
-    def packed(carry, x):
-        carry, y = body(carry, x)
-        leaves, td = jax.tree_util.tree_flatten(y)
-        treedef.append(td)
-        return carry, jnp.stack(leaves) if leaves else None
+    def packed(state, x):
+        state, ys = body(state, _unstack_step(x))
+        groups = []
+        for y in ys:
+            leaves, td = jax.tree_util.tree_flatten(y)
+            treedefs.append(td)
+            groups.append(jnp.stack(leaves) if leaves else None)
+        return state, tuple(groups)
 
-    carry, ys = lax.scan(packed, init, xs, reverse=reverse)
-    leaves = [] if ys is None else list(jnp.moveaxis(ys, 1, 0))
-    return carry, jax.tree_util.tree_unflatten(treedef[0], leaves)
+    state, ys = lax.scan(packed, init, xs, reverse=reverse)
+    tds = treedefs[-len(ys):]
+    return state, tuple(None if y is None else Stacked(y, td) for y, td in zip(ys, tds))
 
 
 def forward(p: Plan, step, inputs, world, free_values=()):
@@ -162,18 +213,20 @@ def forward(p: Plan, step, inputs, world, free_values=()):
         carry, stash = state
         x, src, own = xs
         # Only chain roots read the stash and only branching bodies write it: the conditions
-        # are the same for the whole batch, so the other steps skip the copies.
-        parent = lax.cond(src < 0, lambda: carry, lambda: unpack(
-            lax.dynamic_index_in_dim(stash, jnp.maximum(src, 0), 0, keepdims=False)))
-        value, out = step(x, parent)
+        # are the same for the whole batch, so the other steps skip the copies. The carry and
+        # the stash's rows are packed: one array each through the loop and the conditions.
+        parent = lax.cond(src < 0, lambda: carry, lambda: lax.dynamic_index_in_dim(
+            stash, jnp.maximum(src, 0), 0, keepdims=False))
+        value, out = step(x, unpack(parent))
+        value = pack(value)
         stash = lax.cond(own < p.stash_size - 2, lambda: lax.dynamic_update_index_in_dim(
-            stash, pack(value), own, 0), lambda: stash)
-        return (value, stash), (value, out)
+            stash, value, own, 0), lambda: stash)
+        return (value, stash), (unpack(value), out)
 
     # Bodies without a stash slot of their own write to the zero slot: the forward pass never
     # reads it, so it is a sink here.
-    _, (values, outs) = _scan(body, (world, stash), (inputs, jnp.asarray(p.src),
-                                                     jnp.asarray(p.own)))
+    _, (values, outs) = _scan(body, (pack(world), stash), (inputs, jnp.asarray(p.src),
+                                                           jnp.asarray(p.own)))
     return values, outs
 
 
@@ -192,7 +245,7 @@ def backward(p: Plan, step, inputs, values):
     """
     if not p.size:
         return None, None, [None] * len(p.free)
-    example = tree_map(lambda a: a[0], values)
+    example = _first(values)
     pack, unpack = _packer(example)
     zero = jnp.zeros_like(pack(example))
     acc = jnp.zeros((p.stash_size,) + zero.shape, zero.dtype)
@@ -200,17 +253,22 @@ def backward(p: Plan, step, inputs, values):
     def body(state, xs):
         carry, acc = state
         x, val, continues_next, own, sink = xs
-        total = tree_map(lambda v, c: v + jnp.where(continues_next, c, 0.0), val, carry)
+        # The body's own value, its chain child's contribution (the carry) and, for a body
+        # with chains hanging from it, what they added to its stash row. (The sums leave the
+        # condition as separate arrays: materialised once, not recomputed by each user.)
+        total = tree_map(lambda v, c: v + jnp.where(continues_next, c, 0.0), val,
+                         unpack(carry))
         total = lax.cond(own < p.stash_size - 2, lambda: tree_map(jnp.add, total, unpack(
             lax.dynamic_index_in_dim(acc, own, 0, keepdims=False))), lambda: total)
         up, out = step(x, total)
+        up = pack(up)
         acc = lax.cond(sink < p.stash_size - 1, lambda: lax.dynamic_update_index_in_dim(
-            acc, lax.dynamic_index_in_dim(acc, sink, 0, keepdims=False) + pack(up), sink, 0),
+            acc, lax.dynamic_index_in_dim(acc, sink, 0, keepdims=False) + up, sink, 0),
             lambda: acc)
         return (up, acc), (total, out)
 
     (_, acc), (totals, outs) = _scan(
-        body, (unpack(zero), acc), (inputs, values, jnp.asarray(p.continues_next),
+        body, (zero, acc), (inputs, values, jnp.asarray(p.continues_next),
                                     jnp.asarray(p.own), jnp.asarray(p.sink)), reverse=True)
     free_up = [unpack(acc[1 + k]) for k in range(len(p.free))]
     return totals, outs, free_up

@@ -193,6 +193,7 @@ def rnea(model: Model, q, qd, qdd, f_ext=None, gravity=None):
     if p.size:
         _, (X, f) = chains.forward(p, forward, inputs, (_zero_motion(dtype), a0), free_values)
         _, tau_chain, free_up = chains.backward(p, backward, (X, j["S"]), f)
+        tau_chain = tau_chain.tree()
     free_tau = []
     for k in range(len(p.free)):
         f = free_f[k] if free_up[k] is None else soa.spatial_add(free_f[k], free_up[k])
@@ -246,7 +247,8 @@ def crba(model: Model, q):
 
     # World poses, then moved to the reference origin (body 0's).
     if p.size:
-        (Rw, pw), _ = chains.forward(p, forward, dict(j=j, q=q_chain), world, free_poses)
+        poses, _ = chains.forward(p, forward, dict(j=j, q=q_chain), world, free_poses)
+        Rw, pw = poses.tree()
     origin = free_poses[0][1] if p.free and p.free[0] == 0 else tuple(a[p.slot_of[0]]
                                                                       for a in pw)
     if p.size:
@@ -255,6 +257,7 @@ def crba(model: Model, q):
         S_chain = soa.motion_to_parent(X_chain, j["S"])
         # Subtree sums: every inertia is in the one reference frame already.
         IC_chain, _, free_up = chains.backward(p, lambda x, I: (I, None), None, I_chain)
+        IC_chain = IC_chain.tree()
     else:
         free_up = [None] * len(p.free)
 
@@ -370,4 +373,5 @@ def aba(model: Model, q, qd, tau, f_ext=None):
     qdd_chain = None
     if p.size:
         _, qdd_chain = chains.forward(p, accelerate, (X, j["S"], c, U, Dinv, u), a0, free_a)
+        qdd_chain = qdd_chain.tree()
     return _gather_dofs(model, p, free_qdd, qdd_chain)
