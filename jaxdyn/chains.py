@@ -92,6 +92,15 @@ class Plan:
                 self.continues_next[s - 1] = True
             self.own[s] = stash.get(b, zero)
         self.size = n
+        # Subtree mask over (free roots..., slots...): [i, j] when j is i or below it.
+        rows = list(self.free) + order
+        index = {b: i for i, b in enumerate(rows)}
+        self.subtree_mask = np.zeros((len(rows), len(rows)), np.float32)
+        for b in rows:
+            k = b
+            while k >= 0:
+                self.subtree_mask[index[k], index[b]] = 1.0
+                k = parents[k]
 
     def take(self, x, index_per_body):
         """``x[index_per_body[b]]`` for each slot's body ``b``: (m, ...) -> (nslots, ...)."""
@@ -228,6 +237,31 @@ def forward(p: Plan, step, inputs, world, free_values=()):
     _, (values, outs) = _scan(body, (pack(world), stash), (inputs, jnp.asarray(p.src),
                                                            jnp.asarray(p.own)))
     return values, outs
+
+
+def subtree_sums(p: Plan, values, free_values=()):
+    """Sums over every body's subtree of per-body values that need no transform (all in
+    one frame): ONE product with the static 0/1 subtree mask, which under ``vmap`` is a
+    single matrix product over the batch (no loop).
+
+    Args:
+        values: pytree of scalars per slot (leading axis ``p.size``).
+        free_values: the same pytree, of one body each, for every free root.
+    Returns:
+        ``(totals, free_totals)``: the slots' subtree sums (same structure as ``values``)
+        and each free root's.
+    """
+    parts = [jax.tree_util.tree_map(lambda a: a[None], v) for v in free_values]
+    if p.size:
+        parts.append(values)
+    treedef = jax.tree_util.tree_structure(parts[0])
+    columns = [jnp.concatenate(leaves) for leaves in zip(
+        *(jax.tree_util.tree_leaves(part) for part in parts))]
+    stacked = jnp.stack(columns, -1)  # (free roots + slots, leaves)
+    totals = jnp.asarray(p.subtree_mask, stacked.dtype) @ stacked
+    nf = len(p.free)
+    unflat = lambda t: jax.tree_util.tree_unflatten(treedef, list(t.T))
+    return (unflat(totals[nf:]) if p.size else None), [unflat(totals[k]) for k in range(nf)]
 
 
 def backward(p: Plan, step, inputs, values):

@@ -8,9 +8,11 @@ frame, as in Pinocchio; for every other joint it is the plain partial derivative
 
 How they are computed (benchmarks/NOTES.md has the timings):
 
-* ``d tau / d(q, qd)``: one forward-mode pass through RNEA with ``2 nv`` tangents at once.
-* ``d tau / d qdd = M(q)``: RNEA is linear in ``qdd``, so the CRBA gives it exactly, without
-  ``nv`` more tangents.
+* ``d tau / d(q, qd)`` and ``d tau / d qdd = M(q)``: the analytical recursions of Carpentier
+  & Mansard (RSS 2018), as Pinocchio's ``computeRNEADerivatives``, on the chain kernels
+  (``jaxdyn.kernels.rnea_derivatives``: two passes and a few (nv, 6) x (6, nv) products).
+  Models those kernels do not take (ball joints) use one forward-mode pass through RNEA with
+  ``2 nv`` tangents and the CRBA.
 * forward dynamics by the implicit function theorem on ``tau = ID(q, qd, qdd)`` at
   ``qdd = FD(q, qd, tau)`` (Carpentier & Mansard, RSS 2018, section IV):
   ``d qdd / dx = -M^-1 d ID / dx`` for ``x`` in ``(q, qd)`` and ``d qdd / d tau = M^-1``. This
@@ -24,12 +26,22 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 
 from .checks import check_external_forces, check_state
+from . import kernels
 from .dynamics import _rnea, forward_dynamics, mass_matrix
 from .joints import integrate_configuration
 from .model import Model
 
 
 def _rnea_partials(model: Model, q, qd, qdd, f_ext):
+    """(d ID / d q (tangent), d ID / d qd, M(q)), each (nv, nv): the analytical recursions
+    where the chain kernels apply, else forward-mode autodiff and the CRBA."""
+    if kernels.supports(model):
+        dq, dqd, M = kernels.rnea_derivatives(model, q, qd, qdd, f_ext)
+        return dq, dqd, M + jnp.diag(model.armature.astype(M.dtype))
+    return (*_rnea_partials_autodiff(model, q, qd, qdd, f_ext), mass_matrix(model, q))
+
+
+def _rnea_partials_autodiff(model: Model, q, qd, qdd, f_ext):
     """(d ID / d q (tangent), d ID / d qd), each (nv, nv), by one jacfwd over both."""
 
     def tau(dq, qd):
@@ -50,8 +62,7 @@ def inverse_dynamics_derivatives(model: Model, q, qd, qdd, f_ext=None):
     """
     q, qd, qdd = check_state(model, q=q, qd=qd, qdd=qdd)
     f_ext = check_external_forces(model, f_ext)
-    dtau_dq, dtau_dqd = _rnea_partials(model, q, qd, qdd, f_ext)
-    return dtau_dq, dtau_dqd, mass_matrix(model, q)
+    return _rnea_partials(model, q, qd, qdd, f_ext)
 
 
 @jax.jit
@@ -65,10 +76,10 @@ def forward_dynamics_derivatives(model: Model, q, qd, tau, f_ext=None):
     q, qd, tau = check_state(model, q=q, qd=qd, tau=tau)
     f_ext = check_external_forces(model, f_ext)
     qdd = forward_dynamics(model, q, qd, tau, f_ext)
-    dtau_dq, dtau_dqd = _rnea_partials(model, q, qd, qdd, f_ext)
+    dtau_dq, dtau_dqd, M = _rnea_partials(model, q, qd, qdd, f_ext)
     # One solve for all three right-hand sides. (Three separate cho_solve calls deadlocked
     # XLA's CPU runtime under vmap at B = 4096 for Solo12: jax 0.10.2, benchmarks/NOTES.md.)
     nv = model.nv
     rhs = jnp.concatenate([-dtau_dq, -dtau_dqd, jnp.eye(nv, dtype=qdd.dtype)], axis=1)
-    out = jsl.cho_solve(jsl.cho_factor(mass_matrix(model, q)), rhs)
+    out = jsl.cho_solve(jsl.cho_factor(M), rhs)
     return out[:, :nv], out[:, nv:2 * nv], out[:, 2 * nv:]

@@ -131,6 +131,14 @@ def _gather_dofs(model, p, free_parts, chain_part):
     return jnp.concatenate(parts)[_dof_order(model, p)]
 
 
+def _stack_dofs(model, p, free_parts, chain_part):
+    """(nv, 6) in dof order from per-dof motions: each free root's (6,)-shaped one and the
+    per-slot one ((n,) components)."""
+    parts = list(free_parts) + ([] if chain_part is None else [chain_part])
+    comps = [jnp.concatenate([m[h][e] for m in parts]) for h in range(2) for e in range(3)]
+    return jnp.stack(comps, -1)[_dof_order(model, p)]
+
+
 def _chain_state(model: Model, p: chains.Plan, x):
     """The 1-dof bodies' entries of a velocity-space (nv,) vector, per slot."""
     return p.take(x, model.v_offsets)
@@ -218,6 +226,13 @@ def _free_axes(X):
     return axes
 
 
+def _free_axes_stacked(X):
+    """``_free_axes`` with the six dofs side by side: a motion whose components are (6,)."""
+    axes = _free_axes(X)
+    return tuple(tuple(jnp.stack([ax[h][e] for ax in axes]) for e in range(3))
+                 for h in range(2))
+
+
 def _mass_matrix_pattern(model: Model) -> np.ndarray:
     """(nv, nv) static mask of the upper triangle's structural nonzeros: ``i <= j`` and dof
     ``i``'s body is dof ``j``'s body or one of its ancestors."""
@@ -251,39 +266,24 @@ def crba(model: Model, q):
         Rw, pw = poses.tree()
     origin = free_poses[0][1] if p.free and p.free[0] == 0 else tuple(a[p.slot_of[0]]
                                                                       for a in pw)
+    I_chain = S_chain = None
     if p.size:
         X_chain = (Rw, soa.sub(pw, origin))
         I_chain = soa.inertia_to_parent(X_chain, _inertias(model, dtype, p))
         S_chain = soa.motion_to_parent(X_chain, j["S"])
-        # Subtree sums: every inertia is in the one reference frame already.
-        IC_chain, _, free_up = chains.backward(p, lambda x, I: (I, None), None, I_chain)
-        IC_chain = IC_chain.tree()
-    else:
-        free_up = [None] * len(p.free)
-
-    cols_S, cols_F = [], []  # per dof, in concat(free..., chain) order
-    for k, b in enumerate(p.free):
-        X = (free_poses[k][0], soa.sub(free_poses[k][1], origin))
-        IC = soa.inertia_to_parent(X, _inertias(model, dtype, body=b))
-        if free_up[k] is not None:
-            IC = soa.tree_add(IC, free_up[k])
-        for S in _free_axes(X):
-            cols_S.append(S)
-            cols_F.append(soa.inertia_times(IC, S))
-    # Stack the six components of Sw and F = IC Sw over dofs: (nv,) each.
-    comps = lambda cols: [jnp.stack([c[h][e] for c in cols]) for h in range(2) for e in range(3)]
-    Sd, Fd = comps(cols_S) if cols_S else None, comps(cols_F) if cols_F else None
-    if p.size:
-        F_chain = soa.inertia_times(IC_chain, S_chain)
-        flat = lambda m: [m[h][e] for h in range(2) for e in range(3)]
-        Sc, Fc = flat(S_chain), flat(F_chain)
-        Sd = Sc if Sd is None else [jnp.concatenate([a, b]) for a, b in zip(Sd, Sc)]
-        Fd = Fc if Fd is None else [jnp.concatenate([a, b]) for a, b in zip(Fd, Fc)]
-    # Sw and F as (nv, 6) in dof order; M = Sw F^T on the pairs, mirrored. One small dot per
-    # state: XLA batches it well (Talos: 6 against 16 µs/state for the gathered pair products,
-    # docs/kernels.md), unlike the 6x6 products of the traversal.
-    dof_of = _dof_order(model, p)
-    Sw, F = (jnp.stack([a[dof_of] for a in cols], -1) for cols in (Sd, Fd))
+    X_free = [(R, soa.sub(pos, origin)) for R, pos in free_poses]
+    I_free = [soa.inertia_to_parent(X, _inertias(model, dtype, body=b))
+              for X, b in zip(X_free, p.free)]
+    # Subtree sums: every inertia is in the one reference frame already.
+    IC_chain, IC_free = chains.subtree_sums(p, I_chain, I_free)
+    S_free = [_free_axes_stacked(X) for X in X_free]
+    F_free = [soa.inertia_times(IC, S) for IC, S in zip(IC_free, S_free)]
+    F_chain = None if I_chain is None else soa.inertia_times(IC_chain, S_chain)
+    # Sw and F = IC Sw as (nv, 6) in dof order; M = Sw F^T on the pairs, mirrored. One small
+    # dot per state: XLA batches it well (Talos: 6 against 16 µs/state for the gathered pair
+    # products, docs/kernels.md), unlike the 6x6 products of the traversal.
+    Sw = _stack_dofs(model, p, S_free, S_chain)
+    F = _stack_dofs(model, p, F_free, F_chain)
     upper = jnp.where(_mass_matrix_pattern(model), Sw @ F.T, 0.0)
     return upper + jnp.triu(upper, 1).T
 
@@ -375,3 +375,176 @@ def aba(model: Model, q, qd, tau, f_ext=None):
         _, qdd_chain = chains.forward(p, accelerate, (X, j["S"], c, U, Dinv, u), a0, free_a)
         qdd_chain = qdd_chain.tree()
     return _gather_dofs(model, p, free_qdd, qdd_chain)
+
+
+# ---- RNEA derivatives ----------------------------------------------------------------------
+
+
+def _inertia_rate(Y, v):
+    """The symmetric part of Pinocchio's inertia variation ``v x* Y - Y v x`` of a rigid
+    inertia ``Y = (m, h, I)`` moving with twist ``v = (w, u)``, as ``(A, b)``: the 6x6
+    matrix ``[[A, [b]x], [[b]x^T, 0]]`` with ``A = [w]x I - I [w]x - (u h^T + h u^T)
+    + 2 (h . u) 1`` and ``b = m u + w x h`` (its lower-right block vanishes)."""
+    mass, h, Io = Y
+    w, u = v
+    Wx, If = soa.skew(w), soa.sym_full(Io)
+    WI = soa.mm(Wx, If)  # [w]x I; I [w]x = -([w]x I)^T
+    hu = soa.dot(h, u)
+    A = tuple(WI[3 * i + j] + WI[3 * j + i] - u[i] * h[j] - h[i] * u[j]
+              + (2 * hu if i == j else 0.0) for i, j in soa._UPPER)
+    return A, soa.add(soa.scale(mass, u), soa.cross(w, h))
+
+
+def _rate_times(rate, H, m, sign=1.0):
+    """``(C + sign X(H)) m`` for the inertia rate ``C = (A, b)`` (``_inertia_rate``) and
+    ``X(H) m = m x* H``: the subtree's ``dY/dt`` (``sign = 1``) or its transpose (-1)."""
+    A, b = rate
+    Cm = soa.add(soa.smv(A, m[0]), soa.cross(b, m[1])), soa.cross(m[0], b)
+    XH = soa.cross_force(m, H)
+    return soa.add(Cm[0], soa.scale(sign, XH[0])), soa.add(Cm[1], soa.scale(sign, XH[1]))
+
+
+def _reference_motion(model: Model, p: chains.Plan, q, qd, qdd, gravity=None):
+    """Pass 1 in the reference frame (world-aligned at body 0's origin: float32 keeps its
+    digits where the robot is): every body's pose ``(R, p)``, twist ``v`` and acceleration
+    ``a`` (gravity included, as the world's ``(0, -g)``), and its dof axis ``J`` and parent's
+    ``v_p``, ``a_p``.
+
+    Returns:
+        ``(chain, free)``: per slot ``dict(X, v, a, J, v_p, a_p)`` (``None`` without 1-dof
+        bodies), and per free root ``dict(X, v, a)``.
+    """
+    dtype = q.dtype
+    a0 = _world_acceleration(model, dtype, gravity)
+    j = _joint_data(model, p, dtype)
+    free_poses = [_free_pose(model, b, q) for b in p.free]
+    if p.free and p.free[0] == 0:
+        origin = free_poses[0][1]
+    else:
+        s0 = p.slot_of[0]
+        origin = _pose(jax.tree_util.tree_map(lambda a: a[s0], j), q[model.q_offsets[0]])[1]
+    identity = tuple(jnp.asarray(float(a == b), dtype) for a in range(3) for b in range(3))
+    zero3 = tuple(jnp.zeros((), dtype) for _ in range(3))
+
+    free = []
+    for k, b in enumerate(p.free):
+        X = (free_poses[k][0], soa.sub(free_poses[k][1], origin))
+        # S = 1: the velocity product v x vJ = v x v vanishes.
+        a = soa.spatial_add(soa.motion_to_child(free_poses[k], a0), _free_motion(qdd, b, model))
+        free.append(dict(X=X, v=soa.motion_to_parent(X, _free_motion(qd, b, model)),
+                         a=soa.motion_to_parent(X, a)))
+    if not p.size:
+        return None, free
+
+    def forward(x, parent):
+        Rw_p, pw_p, v_p, a_p = parent
+        R, pos = _pose(x["j"], x["q"])
+        Xw = soa.mm(Rw_p, R), soa.add(pw_p, soa.mv(Rw_p, pos))
+        J = soa.motion_to_parent(Xw, x["j"]["S"])
+        vJ = soa.scale(x["qd"], J[0]), soa.scale(x["qd"], J[1])
+        v = soa.spatial_add(v_p, vJ)
+        aJ = soa.scale(x["qdd"], J[0]), soa.scale(x["qdd"], J[1])
+        a = soa.spatial_add(soa.spatial_add(a_p, aJ), soa.cross_motion(v, vJ))
+        return (Xw[0], Xw[1], v, a), (J, v_p, a_p)
+
+    world = (identity, soa.scale(-1.0, origin), (zero3, zero3), a0)
+    values, (J, v_p, a_p) = chains.forward(
+        p, forward, dict(j=j, q=_chain_q(model, p, q), qd=_chain_state(model, p, qd),
+                         qdd=_chain_state(model, p, qdd)), world,
+        [(f["X"][0], f["X"][1], f["v"], f["a"]) for f in free])
+    R, pos, v, a = values.tree()
+    return dict(X=(R, pos), v=v, a=a, J=J.tree(), v_p=v_p.tree(), a_p=a_p.tree()), free
+
+
+def _net_wrench(Y, v, a, X, fe):
+    """Newton-Euler ``Y a + v x* Y v`` minus the external wrench ``fe`` (body frame, moved by
+    ``X``), and the momentum ``Y v``; all in one frame."""
+    h = soa.inertia_times(Y, v)
+    f = soa.spatial_add(soa.inertia_times(Y, a), soa.cross_force(v, h))
+    if fe is not None:
+        fw = soa.force_to_parent(X, fe)
+        f = soa.sub(f[0], fw[0]), soa.sub(f[1], fw[1])
+    return f, h
+
+
+def rnea_derivatives(model: Model, q, qd, qdd, f_ext=None):
+    """``(d tau / d q, d tau / d qd)`` (nv, nv) of ``rnea`` (no armature), ``d/dq`` in the
+    tangent space of ``q``, and the mass matrix (no armature), by the analytical recursions
+    of Carpentier & Mansard (RSS 2018; Pinocchio's ``computeRNEADerivatives``).
+
+    Pass 1 (root to tips) gives every body's pose, twist ``v`` and acceleration ``a`` (gravity
+    included) in one world-aligned frame at body 0's origin; pass 2 sums over subtrees the
+    inertia ``Y``, its rate ``dY = v x* Y - Y v x + X(Y v)`` and the net wrenches ``f``.
+    With ``J`` a dof's axis and ``v_p``, ``a_p`` its parent body's motion, per dof:
+    ``dV = v_p x J``, ``dA_q = a_p x J + v_p x dV``, ``dA_v = v x J + dV``, and on the
+    subtree sums of its body ``G = dY dV + Y dA_q + J x* f``, ``P = Y J``,
+    ``Q = dY^T J``, ``dF_v = dY J + Y dA_v``. Then for dof ``k`` on the path of dof ``l``
+    to the root, ``d tau_k / d q_l = J_k . G_l`` and, below it,
+    ``d tau_l / d q_k = P_l . dA_q,k + Q_l . dV_k``; the same with ``dF_v``, ``dA_v`` and
+    ``J`` for ``qd``; ``M_kl = J_k . P_l``. (Within a free root's own 6x6 block the
+    ``J x* f`` term is left out.)"""
+    p = _plan(model)
+    dtype = q.dtype
+    a0 = _world_acceleration(model, dtype)
+    zero3 = tuple(jnp.zeros((), dtype) for _ in range(3))
+    chain, free = _reference_motion(model, p, q, qd, qdd)
+
+    fe = (lambda **kw: None) if f_ext is None else (lambda **kw: _external(f_ext, dtype, **kw))
+
+    def body_terms(X, v, a, I, fe):
+        """Per body, in the reference frame: (Y, dY's symmetric part, momentum, wrench)."""
+        Y = soa.inertia_to_parent(X, I)
+        f, h = _net_wrench(Y, v, a, X, fe)
+        return Y, _inertia_rate(Y, v), h, f
+
+    def dof_terms(J, v, v_p, a_p, sums, act=True):
+        """Per dof: the columns (J, G, P, Q, dF_v, dA_q, dV, dA_v) of the final products."""
+        Y, rate, H, f = sums
+        dV = soa.cross_motion(v_p, J)
+        dAq = soa.spatial_add(soa.cross_motion(a_p, J), soa.cross_motion(v_p, dV))
+        dAv = soa.spatial_add(soa.cross_motion(v, J), dV)
+        G = soa.spatial_add(_rate_times(rate, H, dV), soa.inertia_times(Y, dAq))
+        if act:
+            G = soa.spatial_add(G, soa.cross_force(J, f))
+        P = soa.inertia_times(Y, J)
+        Q = _rate_times(rate, H, J, -1.0)
+        dFv = soa.spatial_add(_rate_times(rate, H, J), soa.inertia_times(Y, dAv))
+        return J, G, P, Q, dFv, dAq, dV, dAv
+
+    terms = None if chain is None else body_terms(
+        chain["X"], chain["v"], chain["a"], _inertias(model, dtype, p), fe(p=p))
+    free_terms = [body_terms(fr["X"], fr["v"], fr["a"], _inertias(model, dtype, body=b),
+                             fe(body=b)) for fr, b in zip(free, p.free)]
+    # Subtree sums: every term is in the one reference frame already.
+    sums, free_sums = chains.subtree_sums(p, terms, free_terms)
+    chain_cols = None if chain is None else dof_terms(chain["J"], chain["v"], chain["v_p"],
+                                                      chain["a_p"], sums)
+    free_cols, own_blocks = [], []
+    for fr, sums in zip(free, free_sums):
+        J = _free_axes_stacked(fr["X"])
+        free_cols.append(dof_terms(J, fr["v"], (zero3, zero3), a0, sums))
+        # The joint's own block without the J x* f term: J_m . (J_n x* f) per pair.
+        Jf = soa.cross_force(J, sums[3])
+        own_blocks.append(sum(J[h][e][:, None] * Jf[h][e][None, :]
+                              for h in range(2) for e in range(3)))
+
+    J, G, P, Q, dFv, dAq, dV, dAv = (
+        _stack_dofs(model, p, [cols[i] for cols in free_cols],
+                    None if chain_cols is None else chain_cols[i]) for i in range(8))
+    anc = _ancestor_dof_mask(model)
+    below = anc.T & ~anc  # [l, k]: dof l's body is a strict descendant of dof k's body
+    dq = (jnp.where(anc, J @ G.T, 0.0)
+          + jnp.where(below, jnp.concatenate([P, Q], 1) @ jnp.concatenate([dAq, dV], 1).T, 0.0))
+    dv = (jnp.where(anc, J @ dFv.T, 0.0)
+          + jnp.where(below, jnp.concatenate([P, Q], 1) @ jnp.concatenate([dAv, J], 1).T, 0.0))
+    for k, b in enumerate(p.free):
+        o = model.v_offsets[b]
+        dq = dq.at[o:o + 6, o:o + 6].add(-own_blocks[k])
+    Mu = jnp.where(_mass_matrix_pattern(model), J @ P.T, 0.0)
+    return dq, dv, Mu + jnp.triu(Mu, 1).T
+
+
+def _ancestor_dof_mask(model: Model) -> np.ndarray:
+    """(nv, nv) ``A[k, l]``: dof ``k``'s body is dof ``l``'s body or one of its ancestors."""
+    body = joint_layout(model).dof_body
+    return tree.ancestor_mask(model)[body][:, body]

@@ -73,6 +73,38 @@ def test_chain_kernels_match_general_kernels(kind, dtype):
                      rtol=50 * (1e-10 if dtype == np.float64 else 1e-4), what="aba")
 
 
+@pytest.mark.parametrize("kind", KINDS)
+def test_analytic_rnea_derivatives_match_autodiff(kind, dtype):
+    """Carpentier & Mansard's recursions (kernels.rnea_derivatives) against forward-mode
+    autodiff of the general RNEA in the tangent space of q, with and without external
+    wrenches, and their mass matrix against the general CRBA."""
+    model = _tree(kind, dtype)
+    f_ext = jnp.asarray(np.random.default_rng(2).normal(size=(model.nbodies, 6)), dtype)
+    general = lambda m, *a: dynamics._rnea_general(m, *a)
+
+    @jax.jit
+    def reference(q, qd, qdd, fe):
+        def tau(dq, qd):
+            q1 = jaxdyn.integrate_configuration(model, q, dq, 1.0)
+            return general(model, q1, qd, qdd, fe)
+
+        return jax.jacfwd(tau, argnums=(0, 1))(jnp.zeros_like(qd), qd)
+
+    for seed in range(2):
+        q, qd, qdd, _ = (jnp.asarray(x, dtype) for x in random_state(model, seed))
+        for fe in (None, f_ext):
+            dq, dv, M = jax.jit(kernels.rnea_derivatives)(model, q, qd, qdd, fe)
+            ref_dq, ref_dv = reference(q, qd, qdd, jnp.zeros_like(f_ext) if fe is None else fe)
+            assert_close(dq, ref_dq, dtype, what=f"dtau/dq ({kind}, f_ext={fe is not None})")
+            assert_close(dv, ref_dv, dtype, what=f"dtau/dqd ({kind})")
+            assert_close(M + jnp.diag(model.armature),
+                         dynamics._mass_matrix_general(model, q), dtype, what="M")
+    # The public function takes this path for these models.
+    assert kernels.supports(model)
+    out = jaxdyn.inverse_dynamics_derivatives(model, q, qd, qdd)
+    assert_close(out[0], reference(q, qd, qdd, jnp.zeros_like(f_ext))[0], dtype)
+
+
 def test_batched_and_differentiated_kernels_match(dtype=np.float64):
     """vmap and grad through the scans with a stash agree with the general kernels."""
     model = _tree("two_free", dtype)
