@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .model import FIXED, FREE, JOINT_DIMS, Model, ModelError
+from .model import BALL, CONTINUOUS, FIXED, FREE, JOINT_DIMS, REVOLUTE, Model, ModelError
 
 __all__ = ["ModelBuilder", "ModelError", "rpy_matrix"]
 
@@ -199,6 +199,29 @@ class ModelBuilder:
 
     # ------------------------------------------------------------------------------------
 
+    def _check_inertia_about_axes(self, moving, masses, coms, inertias) -> None:
+        """A rotating joint whose subtree has no inertia about its axis (e.g. a point mass on
+        a revolute axis) makes ``M`` singular: an error naming the joint. Checked at q = 0
+        (relative tolerance 1e-9 of the subtree's inertia about the joint's origin)."""
+        for b, (R, _, I_o) in zip(moving, _subtree_inertias_at_zero(moving, masses, coms,
+                                                                   inertias)):
+            scale = 1e-9 * np.trace(I_o)
+            if b.joint in (REVOLUTE, CONTINUOUS):
+                a = R @ b.axis / np.linalg.norm(b.axis)
+                about = a @ I_o @ a
+                where = f"its axis {np.round(a, 6).tolist()} (world, at q = 0)"
+            elif b.joint in (BALL, FREE):
+                about = np.linalg.eigvalsh(I_o)[0]
+                where = "an axis through its origin"
+            else:
+                continue
+            if about <= scale:
+                self._fail(
+                    f"joint {b.joint_name!r} (body {b.name!r}): the bodies it moves have no "
+                    f"inertia about {where}, e.g. a point mass on the axis; the mass matrix "
+                    "would be singular and forward dynamics infinite. Give them rotational "
+                    "inertia or move the mass off the axis")
+
     def build(self, dtype=None) -> Model:
         """Fold fixed joints, check the tree and return the ``Model``.
 
@@ -243,6 +266,8 @@ class ModelBuilder:
                     "its children have no mass or inertia): the mass matrix would be singular"
                 )
 
+        self._check_inertia_about_axes(moving, masses, coms, inertias)
+
         frames = [(bb.name, target[k][0], target[k][1], target[k][2])
                   for k, bb in enumerate(self._bodies)]
         for name, bi, R, p in self._frames:
@@ -277,6 +302,29 @@ class ModelBuilder:
             frame_rotation=arr([f[2] for f in frames]),
             frame_translation=arr([f[3] for f in frames]),
         )
+
+
+def _subtree_inertias_at_zero(moving, masses, coms, inertias):
+    """Per moving body at q = 0 (every joint at its neutral value, the bodies at their
+    placements): (world rotation of its frame, its origin, the rotational inertia (3, 3) of
+    its subtree about that origin in world axes)."""
+    n = len(moving)
+    Rw, pw = [None] * n, [None] * n
+    for i, b in enumerate(moving):
+        if b.parent == -1:
+            Rw[i], pw[i] = b.R, b.p
+        else:
+            Rw[i], pw[i] = Rw[b.parent] @ b.R, Rw[b.parent] @ b.p + pw[b.parent]
+    out = []
+    for i in range(n):
+        I_o = np.zeros((3, 3))
+        for j in range(n):
+            if _is_descendant(moving, j, i):
+                d = Rw[j] @ coms[j] + pw[j] - pw[i]
+                I_o += Rw[j] @ inertias[j] @ Rw[j].T + masses[j] * (d @ d * np.eye(3)
+                                                                    - np.outer(d, d))
+        out.append((Rw[i], pw[i], I_o))
+    return out
 
 
 def _is_descendant(bodies: list[_Body], j: int, i: int) -> bool:

@@ -38,7 +38,7 @@ from .kinematics import (
     parent_transforms,
     world_transforms,
 )
-from .model import Model
+from .model import FREE, Model
 
 _mv, _mm, _T = spatial.matvec, spatial.matmul, spatial.transpose
 
@@ -98,7 +98,16 @@ def coriolis_matrix(model: Model, q, qd):
 
     keep_upper = A[b][:, b]  # b(j) is b(k) or an ancestor of it
     keep_lower = A[b][:, b].T & (b[:, None] != b[None, :])
-    return jnp.where(keep_upper, upper, jnp.where(keep_lower, lower, 0.0))
+    C = jnp.where(keep_upper, upper, jnp.where(keep_lower, lower, 0.0))
+    # A free joint's armature velocity term a (w x v) on its linear dofs (jaxdyn.dynamics):
+    # a [w]x, skew-symmetric (the armature adds a constant to M).
+    for i, jt in enumerate(model.joint_types):
+        if jt == FREE:
+            o = model.v_offsets[i]
+            lin = slice(o + 3, o + 6)
+            C = C.at[lin, lin].add(model.armature[lin, None].astype(dtype)
+                                   * spatial.skew(qd[o:o + 3]))
+    return C
 
 
 @jax.jit

@@ -25,9 +25,9 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 
-from .checks import check_external_forces, check_state
 from . import kernels
-from .dynamics import _rnea, forward_dynamics, mass_matrix
+from .checks import check_external_forces, check_state
+from .dynamics import _rnea, forward_dynamics, free_armature_forces, mass_matrix
 from .joints import integrate_configuration
 from .model import Model
 
@@ -37,6 +37,8 @@ def _rnea_partials(model: Model, q, qd, qdd, f_ext):
     where the chain kernels apply, else forward-mode autodiff and the CRBA."""
     if kernels.supports(model):
         dq, dqd, M = kernels.rnea_derivatives(model, q, qd, qdd, f_ext)
+        if model.has_floating_base:  # the free joints' armature velocity term
+            dqd = dqd + jax.jacfwd(lambda v: free_armature_forces(model, v))(qd)
         return dq, dqd, M + jnp.diag(model.armature.astype(M.dtype))
     return (*_rnea_partials_autodiff(model, q, qd, qdd, f_ext), mass_matrix(model, q))
 

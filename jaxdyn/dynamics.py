@@ -10,7 +10,14 @@ inertia, ``IA``/``pA`` articulated inertia/bias force, ``U = IA S``, ``D = S^T U
 External wrenches ``f_ext`` are (nbodies, 6) ``[torque; force]`` acting on each body,
 expressed in the body frame and taken about the body frame's origin.
 
-Armature enters the mass matrix's diagonal (as in MuJoCo's ``qM``). Joint damping is not part
+Armature enters the mass matrix's diagonal (as in MuJoCo's ``qM``). On a free joint's linear
+dofs it also adds the velocity term ``a (w x v)`` (``free_armature_forces``) to the bias
+forces, as MuJoCo does: MuJoCo's linear free-joint velocity is the world-frame velocity of
+the body origin, so its armature force ``a d/dt(R v)`` is ``a R (vdot + w x v)`` (the three
+linear values must be equal, as they are in MJCF, which has one armature per joint). Like
+MuJoCo, the angular dofs get ``a wdot`` only; the Lagrangian with kinetic energy
+``1/2 sum a qd^2`` agrees whenever the three angular values are equal too. Joint damping is
+not part
 of these kernels: it is the separate passive term ``joint_damping_forces(model, qd) =
 -damping * qd``, which equals MuJoCo's ``qfrc_passive`` for a model without springs or fluid
 forces. Simulate a damped robot with ``forward_dynamics(model, q, qd, tau +
@@ -76,10 +83,26 @@ def body_motion(model: Model, q, qd, qdd, gravity=None):
 
 
 def _rnea(model: Model, q, qd, qdd, f_ext=None, gravity=None):
-    """RNEA without armature: the chain kernels where they apply, else the general one."""
+    """RNEA without the armature's ``armature * qdd`` (its velocity term on free joints
+    included): the chain kernels where they apply, else the general one."""
     if kernels.supports(model):
-        return kernels.rnea(model, q, qd, qdd, f_ext, gravity)
-    return _rnea_general(model, q, qd, qdd, f_ext, gravity)
+        tau = kernels.rnea(model, q, qd, qdd, f_ext, gravity)
+    else:
+        tau = _rnea_general(model, q, qd, qdd, f_ext, gravity)
+    return tau + free_armature_forces(model, qd) if model.has_floating_base else tau
+
+
+def free_armature_forces(model: Model, qd):
+    """The velocity term of free joints' armature (nv,): ``a * (w x v)`` on each free joint's
+    linear dofs, with ``(w, v)`` its twist ``qd`` (body frame) and ``a`` their armature;
+    zero elsewhere (module notes). Part of the bias and Coriolis forces."""
+    out = jnp.zeros_like(qd)
+    for b, jt in enumerate(model.joint_types):
+        if jt == FREE:
+            o = model.v_offsets[b]
+            w, v = qd[o:o + 3], qd[o + 3:o + 6]
+            out = out.at[o + 3:o + 6].set(model.armature[o + 3:o + 6] * spatial.cross(w, v))
+    return out
 
 
 def _rnea_general(model: Model, q, qd, qdd, f_ext=None, gravity=None):
@@ -200,6 +223,8 @@ def forward_dynamics(model: Model, q, qd, tau, f_ext=None):
     """
     q, qd, tau = check_state(model, q=q, qd=qd, tau=tau)
     f_ext = check_external_forces(model, f_ext)
+    if model.has_floating_base:  # the free joints' armature velocity term (module notes)
+        tau = tau - free_armature_forces(model, qd)
     if kernels.supports(model):
         return kernels.aba(model, q, qd, tau, f_ext)
     return _forward_dynamics_general(model, q, qd, tau, f_ext)

@@ -33,7 +33,7 @@ from .checks import check_state
 from .dynamics import body_motion
 from .inertial import _sym
 from .kinematics import joint_layout, parent_transforms, world_transforms
-from .model import Model
+from .model import FREE, Model
 
 
 def _body_wrench(pi, a, v):
@@ -74,8 +74,19 @@ def regressor(model: Model, q, qd, qdd):
     supports = jnp.asarray(tree.ancestor_mask(model)[layout.dof_body], dtype)  # (nv, nbodies)
     Y_bodies = jnp.einsum("jk,ikl->jil", Sw, Yw) * supports[:, :, None]
     Y_bodies = Y_bodies.reshape(model.nv, 10 * model.nbodies)
-    return jnp.concatenate([Y_bodies, jnp.diag(qdd), jnp.diag(qd), jnp.diag(jnp.sign(qd))],
-                           axis=1)
+    return jnp.concatenate([Y_bodies, _armature_columns(model, qd, qdd), jnp.diag(qd),
+                            jnp.diag(jnp.sign(qd))], axis=1)
+
+
+def _armature_columns(model: Model, qd, qdd):
+    """(nv, nv): the regressor of the armature, ``diag(qdd + w x v)`` with ``w x v`` on each
+    free joint's linear dofs (``dynamics.free_armature_forces``) and 0 elsewhere."""
+    rate = qdd
+    for b, jt in enumerate(model.joint_types):
+        if jt == FREE:
+            o = model.v_offsets[b]
+            rate = rate.at[o + 3:o + 6].add(spatial.cross(qd[o:o + 3], qd[o + 3:o + 6]))
+    return jnp.diag(rate)
 
 
 def parameter_vector(model: Model, coulomb=None):

@@ -217,3 +217,24 @@ def test_unknown_names(model):
         model.frame_index("nope")
     with pytest.raises(KeyError, match=r"no body named 'nope'; bodies are"):
         model.body_index("nope")
+
+
+@pytest.mark.parametrize("joint, kw", [
+    ("revolute", dict(axis=(0, 0, 1), mass=1.0)),  # a point mass on the axis
+    ("continuous", dict(axis=(1, 0, 0), mass=2.0, com=(0.3, 0, 0))),  # on the axis, off origin
+    ("ball", dict(mass=1.0, com=(0, 0, 0.5))),  # a pendulum bob: nothing about the rod's axis
+    ("free", dict(mass=1.0)),
+])
+def test_no_inertia_about_a_joint_axis_is_rejected(joint, kw):
+    """M would be singular (forward dynamics infinite): the builder names the joint."""
+    b = jaxdyn.ModelBuilder()
+    b.add_body("bob", joint=joint, joint_name="j", **kw)
+    with pytest.raises(jaxdyn.ModelError, match="joint 'j' \\(body 'bob'\\): the bodies it "
+                                                "moves have no inertia about"):
+        b.build(np.float64)
+    # The same body off the axis (or with rotational inertia) builds, with M positive definite.
+    b = jaxdyn.ModelBuilder()
+    b.add_body("bob", joint=joint, joint_name="j", **{**kw, "inertia": np.eye(3) * 1e-3})
+    model = b.build(np.float64)
+    M = jaxdyn.mass_matrix(model, jaxdyn.neutral_configuration(model))
+    assert np.linalg.eigvalsh(np.asarray(M)).min() > 0

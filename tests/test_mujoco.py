@@ -507,6 +507,59 @@ def test_free_joint_armature_both_ways():
         to_mjcf(model.replace(joint_translation=model.joint_translation.at[0, 2].set(1.0)))
 
 
+def _check_terms_hold_the_armature_term(m, q, qd, qdd):
+    """C qd == c, Mdot - 2 C skew, Y pi == ID, analytical == autodiff derivatives."""
+    from jaxdyn.derivatives import _rnea_partials_autodiff
+
+    tau = jaxdyn.inverse_dynamics(m, q, qd, qdd)
+    C = jaxdyn.coriolis_matrix(m, q, qd)
+    assert_close(C @ qd, jaxdyn.coriolis_forces(m, q, qd), np.float64, 1e-12, what="C qd")
+    Mdot = jax.jvp(lambda e: jaxdyn.mass_matrix(
+        m, jaxdyn.integrate_configuration(m, q, e * qd, 1.0)), (0.0,), (1.0,))[1]
+    assert_close(Mdot - 2 * C, -(Mdot - 2 * C).T, np.float64, 1e-12, what="Mdot - 2C")
+    n = 10 * m.nbodies + m.nv  # inertial parameters and armature
+    assert_close(jaxdyn.regressor(m, q, qd, qdd)[:, :n] @ jaxdyn.parameter_vector(m)[:n], tau,
+                 np.float64, 1e-12, what="regressor")
+    analytic = jaxdyn.inverse_dynamics_derivatives(m, q, qd, qdd)
+    for got, ref in zip(analytic, _rnea_partials_autodiff(m, q, qd, qdd, None)):
+        assert_close(got, ref, np.float64, 1e-12, what="derivatives")
+
+
+def test_free_joint_armature_dynamics_match_mujoco():
+    """Armature on every free-joint dof: MuJoCo's linear free dofs are the world-frame
+    velocity of the body origin, so its armature force there is ``a R (vdot + w x v)``.
+    ID, M, the bias forces and FD match MuJoCo C both ways (to_mjcf and from_mujoco, with
+    angular and linear values that differ), and the velocity term is in every quantity that
+    must hold it: Coriolis matrix, regressor, derivatives, the Lagrangian's torques."""
+    b = jaxdyn.ModelBuilder(gravity=(0.0, 0.0, -9.81))
+    b.add_body("base", joint="free", joint_name="root", mass=2.0, com=(0.1, 0.05, 0),
+               inertia=np.diag([0.1, 0.2, 0.25]), armature=0.3)
+    b.add_body("arm", parent="base", joint="revolute", axis=(0, 1, 0), xyz=(0, 0, 0.2),
+               mass=1.0, com=(0, 0, 0.1), inertia=np.diag([0.01, 0.01, 0.005]), armature=0.02)
+    model = b.build(np.float64)
+    mj_model = disable_constraints_and_passive(mujoco.MjModel.from_xml_string(to_mjcf(model)))
+    q, qd, qdd, tau, _ = _random_states(model, 7, 3)
+    for mj, m in ((mj_model, model), (mj_model, None)):
+        if m is None:  # MuJoCo -> jaxdyn, angular and linear armature differing
+            mj.dof_armature[:6] = [0.5, 0.5, 0.5, 0.1, 0.2, 0.3]
+            m = from_mujoco(mj, dtype=np.float64)
+        for k in range(len(q)):
+            ref = mujoco_reference(mj, m, q[k], qd[k], qdd[k], tau[k])
+            got = jaxdyn_quantities(m, q[k], qd[k], qdd[k], tau[k])
+            for what in ("inverse_dynamics", "mass_matrix", "bias_forces", "forward_dynamics"):
+                assert_close(got[what], ref[what], np.float64, 1e-9, what=f"{what} state {k}")
+        # Without the term ID would be off by a (w x v) on the linear dofs: the test can fail.
+        v = qd[k][:3], qd[k][3:6]
+        assert np.linalg.norm(m.armature[3] * np.cross(*v)) > 1e-3
+    qk, vk, ak = (jnp.asarray(x[0]) for x in (q, qd, qdd))
+    for mod in (model, m):
+        _check_terms_hold_the_armature_term(mod, qk, vk, ak)
+    # The Lagrangian (kinetic energy 1/2 sum a qd^2) agrees where a free joint's three angular
+    # values are equal (MuJoCo, like jaxdyn, adds no gyroscopic term for unequal ones).
+    assert_close(jaxdyn.euler_lagrange_torques(model, qk, vk, ak),
+                 jaxdyn.inverse_dynamics(model, qk, vk, ak), np.float64, 1e-9, what="Lagrangian")
+
+
 def test_to_mjcf_rejects_what_mujoco_cannot_hold():
     b = jaxdyn.ModelBuilder()
     b.add_body("plate", joint="ball", mass=1.0, inertia=np.diag([0.1, 0.1, 0.3]))
@@ -540,6 +593,13 @@ def test_from_mujoco_unsupported():
     with pytest.warns(UserWarning, match="equality"):
         model = from_mujoco(mujoco.MjModel.from_xml_string(base.format(equality)))
     assert model.joint_names == ("j",)
+    fluid = '<option density="1.2" viscosity="1e-5"/>'
+    with pytest.warns(UserWarning, match=r"fluid forces \(opt.density=1.2, opt.viscosity=1e-05\)"):
+        from_mujoco(mujoco.MjModel.from_xml_string(base.format(fluid)))
+    shaped = ('<mujoco><option density="1000"/><worldbody><body name="b"><freejoint/>'
+              '<geom name="hull" size="0.1" fluidshape="ellipsoid"/></body></worldbody></mujoco>')
+    with pytest.warns(UserWarning, match="fluid shapes on 'hull'"):
+        from_mujoco(mujoco.MjModel.from_xml_string(shaped))
     no_gravity = '<option><flag gravity="disable"/></option>'
     model = from_mujoco(mujoco.MjModel.from_xml_string(base.format(no_gravity)))
     np.testing.assert_array_equal(np.asarray(model.gravity), np.zeros(3))

@@ -409,3 +409,66 @@ def test_fixed_joint_folding(write, dtype):
     assert_close(p[tip], np.array([0, 0, 0.5]) + xyz_fix + R_fix @ np.array([0, 0, 0.1]),
                  dtype)
     assert_close(R[tip], R_fix, dtype)
+
+
+# ---- leniency where urdfdom (Pinocchio) is lenient: load with a warning --------------------
+
+
+def _same_model(a, b):
+    for name in ("mass", "com", "inertia", "joint_translation", "joint_rotation", "joint_axis"):
+        np.testing.assert_array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)))
+
+
+@pytest.mark.parametrize("head, why", [
+    ('<?xml version="0.0" ?>\n', "version other than 1.x"),
+    ('\n  <?xml version="1.0" encoding="utf-8"?>\n', "does not open the file"),
+    ('<!-- a comment -->\n<?xml version="1.0"?>\n', "does not open the file"),
+])
+def test_odd_xml_declaration_is_ignored_with_a_warning(write, head, why):
+    body = robot(*chain()).split("\n", 1)[1]
+    path = write(head + body)
+    with pytest.warns(UserWarning, match=f"{re.escape(str(path))}: the XML declaration .* {why}"):
+        model = load_urdf(path)
+    _same_model(model, load_urdf(write(robot(*chain()), "clean.urdf")))
+
+
+def test_lower_limit_above_upper_is_unlimited(write):
+    parts = chain()
+    parts[3] = joint("j1", "base", "l1", limit='<limit lower="1" upper="-1" effort="1" '
+                                               'velocity="1"/>')
+    path = write(robot(*parts))
+    with pytest.warns(UserWarning, match=f"{re.escape(str(path))}: joint 'j1' has lower limit "
+                                         "1 > upper limit -1; treated as unlimited"):
+        model = load_urdf(path)
+    b = model.body_names.index("l1")
+    assert np.isneginf(model.q_lower[b]) and np.isposinf(model.q_upper[b])
+    assert model.q_lower[model.body_names.index("l2")] == -1.0  # the other joint keeps its own
+
+
+@pytest.mark.parametrize("geometry, what", [
+    ('<plane normal="0 0 1"/>', "<plane>"),
+    ('<cdf filename="ground.cdf"/>', "<cdf>"),
+    ("", "an empty <geometry>"),
+])
+def test_unknown_geometry_is_ignored_with_a_warning(write, geometry, what):
+    shapes = (f'<visual><geometry><box size="1 1 1"/></geometry></visual>'
+              f'<collision><geometry>{geometry}</geometry></collision>')
+    parts = chain()
+    parts[1] = link("l1", extra=shapes)
+    path = write(robot(*parts))
+    with pytest.warns(UserWarning, match=f"link 'l1' has {re.escape(what)} in its <collision>"):
+        model = load_urdf(path)
+    _same_model(model, load_urdf(write(robot(*chain()), "clean.urdf")))
+
+
+def test_leniency_keeps_the_strict_checks(write):
+    """Truncated XML, missing inertia entries and negative masses stay errors."""
+    text = '<?xml version="0.0" ?>\n' + robot(*chain()).split("\n", 1)[1]
+    with pytest.warns(UserWarning, match="XML declaration"), pytest.raises(
+            jaxdyn.ModelError, match="malformed XML"):
+        load_urdf(write(text[:-30]))
+    parts = chain()
+    parts[1] = link("l1", mass=-1.0, extra='<visual><geometry><plane/></geometry></visual>')
+    with pytest.warns(UserWarning, match="<plane>"), pytest.raises(jaxdyn.ModelError,
+                                                                 match="negative mass"):
+        load_urdf(write(robot(*parts)))

@@ -51,7 +51,10 @@ jaxdyn accepts and MuJoCo rejects) are a ``ModelError``; violations at round-off
 * Hinges limited in MuJoCo become ``revolute`` joints with those limits, unlimited ones
   ``revolute`` joints without limits (MuJoCo has no separate continuous joint).
 * ``dof_armature`` and ``dof_damping`` are kept per dof. A free joint's three translational
-  dofs must share one value (MuJoCo applies them along world axes, jaxdyn along body axes).
+  dofs must share one value: MuJoCo applies them along world axes, to the world-frame
+  velocity of the body origin, so its armature force is ``a R (vdot + w x v)``; jaxdyn
+  models exactly that (``jaxdyn.dynamics.free_armature_forces``), which needs ``a`` the same
+  along every axis. Both directions (``to_mjcf``, ``from_mujoco``) are then exact.
 * Sites become named frames.
 
 Not representable, so a ``ModelError`` naming it: tendons with armature (they add to the
@@ -60,7 +63,8 @@ sharing its body, and a ball joint followed by a rotation in one body, whose vel
 would express in the final body frame; ``from_mujoco`` checks these again.) Dropped with a
 ``UserWarning`` (they are not rigid-body-tree dynamics and do not change ``M``, the bias
 forces or inverse dynamics): equality constraints, tendons, joint springs (``stiffness``),
-friction loss, gravity compensation, mocap bodies (treated as fixed at their model pose).
+friction loss, gravity compensation, fluid forces (``opt.density``/``opt.viscosity``, per-geom
+fluid shapes), mocap bodies (treated as fixed at their model pose).
 Contacts, actuators and sensors are ignored silently. ``mjDSBL_GRAVITY`` gives zero gravity.
 
 ``mujoco`` is imported only when ``from_mujoco``/``load_mjcf`` run; ``to_mjcf`` needs nothing.
@@ -467,6 +471,15 @@ def _check_unsupported(m, where: str) -> None:
         dropped.append("friction loss on " + ", ".join(map(repr, joints)))
     if np.any(np.asarray(m.body_gravcomp) != 0):
         dropped.append("gravity compensation")
+    if m.opt.density > 0 or m.opt.viscosity > 0:
+        # MuJoCo then applies fluid forces to every body: the ellipsoid model on geoms with a
+        # fluid shape, the inertia-box model on the others.
+        shaped = [_name(m, mujoco.mjtObj.mjOBJ_GEOM, g, f"geom{g}") for g in range(m.ngeom)
+                  if m.geom_fluid[g, 0] > 0]
+        dropped.append(f"fluid forces (opt.density={m.opt.density:g}, "
+                       f"opt.viscosity={m.opt.viscosity:g}"
+                       + (f", fluid shapes on {', '.join(map(repr, shaped))}" if shaped else "")
+                       + ")")
     mocap = [b for b in range(m.nbody) if m.body_mocapid[b] >= 0]
     if mocap:
         dropped.append("mocap bodies (kept fixed at their model pose): " + ", ".join(

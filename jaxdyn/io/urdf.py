@@ -28,6 +28,13 @@ How a URDF becomes a Model:
 yourdfpy recovers from malformed XML (it logs and returns a partial model) and fills missing
 inertia entries with 1.0, so the file is first parsed strictly with lxml and checked here:
 every error is a ``jaxdyn.ModelError`` naming the file and the link or joint.
+
+Where Pinocchio's parser (urdfdom) is lenient, so is this one, with a ``UserWarning`` naming
+the file and the element: an XML declaration whose version is not 1.x or that does not come
+first is ignored; a joint whose lower limit exceeds its upper one (a common way to write
+"unlimited") is unlimited; ``<visual>`` and ``<collision>`` are never read, so geometry
+yourdfpy does not know (``<plane>``, ``<cdf>``, other simulators' tags, an empty
+``<geometry>``) does not matter.
 """
 
 from __future__ import annotations
@@ -35,6 +42,8 @@ from __future__ import annotations
 import io
 import math
 import os
+import re
+import warnings
 
 import numpy as np
 from lxml import etree
@@ -97,19 +106,62 @@ def load_urdf_string(xml, floating_base: bool = False, dtype=None, source: str =
 
 def _load(data: bytes, source: str, floating_base: bool, dtype, ignore_mimic: bool,
           invalid_inertia: str) -> Model:
-    root = _parse_strict(data, source)
+    root = _parse_strict(_xml_declaration(data, source), source)
     _Checker(source).robot(root)
+    _drop_geometry(root, source)
 
     import yourdfpy
 
     try:
         urdf = yourdfpy.URDF.load(
-            io.BytesIO(data), build_scene_graph=False, load_meshes=False,
+            io.BytesIO(etree.tostring(root)), build_scene_graph=False, load_meshes=False,
             build_collision_scene_graph=False, load_collision_meshes=False)
     except Exception as e:  # the strict checks should have caught it; never pass it silently
         raise ModelError(f"yourdfpy could not parse {source}: {type(e).__name__}: {e}") from e
     robot = urdf.robot
     return _build(robot, source, floating_base, dtype, ignore_mimic, invalid_inertia)
+
+
+_DECLARATION = re.compile(rb"<\?xml\s[^>]*?\?>")
+_KNOWN_GEOMETRY = ("box", "cylinder", "sphere", "mesh", "capsule")
+
+
+def _xml_declaration(data: bytes, source: str) -> bytes:
+    """``data`` without an XML declaration that libxml2 rejects but urdfdom reads: a version
+    other than 1.x, or one that does not open the file. Its encoding is kept."""
+    m = _DECLARATION.search(data)
+    if m is None:
+        return data
+    decl = m.group(0)
+    version = re.search(rb"""version\s*=\s*["']([^"']*)["']""", decl)
+    first = m.start() == 0 or (m.start() == 3 and data.startswith(b"\xef\xbb\xbf"))
+    if first and version is not None and re.fullmatch(rb"1\.\d+", version.group(1)):
+        return data
+    text = decl.decode("ascii", "replace")
+    why = "does not open the file" if not first else "has a version other than 1.x"
+    warnings.warn(f"{source}: the XML declaration {text!r} {why}; ignored (as urdfdom does)",
+                  UserWarning, stacklevel=4)
+    rest = data[:m.start()] + data[m.end():]
+    encoding = re.search(rb"""encoding\s*=\s*["']([^"']*)["']""", decl)
+    if encoding is None:
+        return rest
+    return b'<?xml version="1.0" encoding="' + encoding.group(1) + b'"?>' + rest.lstrip()
+
+
+def _drop_geometry(root, source: str) -> None:
+    """Remove ``<visual>`` and ``<collision>`` (jaxdyn reads no geometry), with a warning for
+    geometry that yourdfpy would fail on."""
+    for el in list(root.iter("visual", "collision")):
+        link = el.getparent()
+        geometry = el.find("geometry")
+        shapes = [] if geometry is None else [c for c in geometry if isinstance(c.tag, str)]
+        unknown = [c.tag for c in shapes if c.tag not in _KNOWN_GEOMETRY]
+        if geometry is not None and (unknown or not shapes):
+            what = f"<{unknown[0]}>" if unknown else "an empty <geometry>"
+            warnings.warn(f"{source}: link {link.get('name')!r} has {what} in its <{el.tag}>,"
+                          " which URDF does not define; ignored (jaxdyn reads no geometry)",
+                          UserWarning, stacklevel=4)
+        link.remove(el)
 
 
 def _parse_strict(data: bytes, source: str):
@@ -327,6 +379,11 @@ def _build(robot, source: str, floating_base: bool, dtype, ignore_mimic: bool,
             lim = j.limit
             kw["lower"] = 0.0 if lim.lower is None else float(lim.lower)
             kw["upper"] = 0.0 if lim.upper is None else float(lim.upper)
+            if kw["lower"] > kw["upper"]:
+                warnings.warn(f"{source}: joint {j.name!r} has lower limit {kw['lower']:g} > "
+                              f"upper limit {kw['upper']:g}; treated as unlimited",
+                              UserWarning, stacklevel=4)
+                kw["lower"], kw["upper"] = -math.inf, math.inf
         add(j.child, j.parent, jtype, j.name, **kw)
         stack.extend(reversed(children[j.child]))
     return b.build(dtype)
