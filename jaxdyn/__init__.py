@@ -4,7 +4,7 @@ Every kernel takes a ``Model`` and the arrays of ONE configuration, is ``jit``-,
 ``grad``-able, and never mutates anything. Conventions are stated in ``jaxdyn.spatial``.
 """
 
-from . import parallel, robots, spatial
+from . import coupling, parallel, robots, spatial
 from .batching import chunked, map_batched
 from .builder import ModelBuilder, ModelError
 from .checks import checked
@@ -114,6 +114,7 @@ __all__ = [
     "mass_matrix",
     "mass_matrix_time_derivative",
     "neutral_configuration",
+    "coupling",
     "parallel",
     "parameter_vector",
     "point_jacobian",

@@ -124,7 +124,7 @@ def test_mimic_joint(write):
     text = robot(*chain(), link("l3"),
                  joint("j3", "l1", "l3", extra='<mimic joint="j2" multiplier="2"/>'))
     path = write(text)
-    assert_error(path, jaxdyn.ModelError, "mimic joints are not supported: joint 'j3' mimics 'j2'")
+    assert_error(path, jaxdyn.ModelError, "joint 'j3' mimics 'j2'", "couple_mimic=True")
     # Opt in: an independent joint, as Pinocchio's URDF parser does by default.
     model = load_urdf(path, ignore_mimic=True)
     assert model.joint_names == ("j1", "j2", "j3")

@@ -66,7 +66,8 @@ ROOT_JOINT_NAME = "root_joint"
 
 
 def load_urdf(path, floating_base: bool = False, dtype=None, *,
-              ignore_mimic: bool = False, invalid_inertia: str = "raise") -> Model:
+              ignore_mimic: bool = False, couple_mimic: bool = False,
+              invalid_inertia: str = "raise") -> Model:
     """Load a URDF file as a ``Model``; meshes are never read (they may be missing).
 
     Args:
@@ -77,10 +78,13 @@ def load_urdf(path, floating_base: bool = False, dtype=None, *,
         dtype: float dtype of the model's arrays (default: float64 if ``jax_enable_x64`` is
             on, else float32).
         ignore_mimic: treat ``<mimic>`` joints as independent joints instead of raising.
+        couple_mimic: return a ``jaxdyn.coupling.Coupled``: mimic joints follow their
+            leaders (``q_f = multiplier q_l + offset``) and the coupling module's functions
+            work in the independent coordinates (as Pinocchio's ``mimic=True``).
         invalid_inertia: ``"raise"`` (default) or ``"warn"``: what a link whose inertia is
             not positive semi-definite gets (``"warn"`` keeps it, as Pinocchio does).
     Returns:
-        the Model.
+        the Model (a ``Coupled`` with ``couple_mimic=True``).
     Raises:
         FileNotFoundError: ``path`` is not a file.
         jaxdyn.ModelError: the URDF is malformed or describes something jaxdyn cannot
@@ -91,21 +95,23 @@ def load_urdf(path, floating_base: bool = False, dtype=None, *,
         raise FileNotFoundError(f"URDF file not found: {path!r}")
     with open(path, "rb") as f:
         data = f.read()
-    return _load(data, path, floating_base, dtype, ignore_mimic, invalid_inertia)
+    return _load(data, path, floating_base, dtype, ignore_mimic, invalid_inertia, couple_mimic)
 
 
 def load_urdf_string(xml, floating_base: bool = False, dtype=None, source: str = "<string>",
-                     *, ignore_mimic: bool = False, invalid_inertia: str = "raise") -> Model:
+                     *, ignore_mimic: bool = False, couple_mimic: bool = False,
+                     invalid_inertia: str = "raise") -> Model:
     """``load_urdf`` of URDF text (``str`` or ``bytes``); ``source`` names it in errors."""
     data = xml.encode("utf-8") if isinstance(xml, str) else bytes(xml)
-    return _load(data, source, floating_base, dtype, ignore_mimic, invalid_inertia)
+    return _load(data, source, floating_base, dtype, ignore_mimic, invalid_inertia,
+                 couple_mimic)
 
 
 # ------------------------------------------------------------------------------------------
 
 
 def _load(data: bytes, source: str, floating_base: bool, dtype, ignore_mimic: bool,
-          invalid_inertia: str) -> Model:
+          invalid_inertia: str, couple_mimic: bool = False) -> Model:
     root = _parse_strict(_xml_declaration(data, source), source)
     _Checker(source).robot(root)
     _drop_geometry(root, source)
@@ -119,7 +125,18 @@ def _load(data: bytes, source: str, floating_base: bool, dtype, ignore_mimic: bo
     except Exception as e:  # the strict checks should have caught it; never pass it silently
         raise ModelError(f"yourdfpy could not parse {source}: {type(e).__name__}: {e}") from e
     robot = urdf.robot
-    return _build(robot, source, floating_base, dtype, ignore_mimic, invalid_inertia)
+    if ignore_mimic and couple_mimic:
+        raise ValueError("pass ignore_mimic=True or couple_mimic=True, not both")
+    model, mimics = _build(robot, source, floating_base, dtype, ignore_mimic or couple_mimic,
+                           invalid_inertia)
+    if not couple_mimic:
+        return model
+    from ..coupling import couple
+
+    try:
+        return couple(model, mimics)
+    except ModelError as e:
+        raise ModelError(f"{e} in {source}") from None
 
 
 _DECLARATION = re.compile(rb"<\?xml\s[^>]*?\?>")
@@ -344,9 +361,11 @@ def _inertial(link):
 
 
 def _build(robot, source: str, floating_base: bool, dtype, ignore_mimic: bool,
-           invalid_inertia: str) -> Model:
+           invalid_inertia: str):
+    """(the Model with every joint independent, {mimic joint: (leader, multiplier, offset)})."""
     root, children = _tree(robot, source)
     links = {link.name: link for link in robot.links}
+    mimics: dict[str, tuple[str, float, float]] = {}
     b = ModelBuilder(source=source, invalid_inertia=invalid_inertia)
 
     def add(link_name, parent, joint, joint_name, **kw):
@@ -366,9 +385,14 @@ def _build(robot, source: str, floating_base: bool, dtype, ignore_mimic: bool,
         jtype = _JOINT_TYPES[j.type]
         if j.mimic is not None and jtype != "fixed" and not ignore_mimic:
             raise ModelError(
-                f"mimic joints are not supported: joint {j.name!r} mimics {j.mimic.joint!r} "
-                f"in {source} (pass ignore_mimic=True to treat it as an independent joint, "
-                "as Pinocchio's URDF parser does by default)")
+                f"joint {j.name!r} mimics {j.mimic.joint!r} in {source}: pass "
+                "couple_mimic=True to couple them (jaxdyn.coupling: reduced coordinates, as "
+                "Pinocchio's mimic=True) or ignore_mimic=True to treat it as an independent "
+                "joint (as Pinocchio's URDF parser does by default)")
+        if j.mimic is not None and jtype != "fixed":
+            mimics[j.name] = (j.mimic.joint, 1.0 if j.mimic.multiplier is None
+                              else float(j.mimic.multiplier),
+                              0.0 if j.mimic.offset is None else float(j.mimic.offset))
         T = np.eye(4) if j.origin is None else np.asarray(j.origin, float)
         kw = {"xyz": T[:3, 3], "rotation": T[:3, :3]}
         if jtype != "fixed":
@@ -386,4 +410,4 @@ def _build(robot, source: str, floating_base: bool, dtype, ignore_mimic: bool,
                 kw["lower"], kw["upper"] = -math.inf, math.inf
         add(j.child, j.parent, jtype, j.name, **kw)
         stack.extend(reversed(children[j.child]))
-    return b.build(dtype)
+    return b.build(dtype), mimics
