@@ -73,13 +73,19 @@ def checked(fn):
     zero. A violation raises ``checkify.JaxRuntimeError`` (a ``ValueError``) naming the
     argument (or model field) and the first bad index. Costs one pass over the inputs.
 
+    The outputs are checked too: an output that is not finite although every input was (a
+    simulation that blew up) raises, naming the output and its first bad entry by its index,
+    e.g. for ``checked(jaxdyn.rollout)``: "output 1 (qd) of rollout is non-finite: first at
+    step 6, coordinate 2" (the row of a (T + 1, n) trajectory is the step).
+
     Wrap the outermost function, e.g. ``checked(jax.vmap(jaxdyn.inverse_dynamics, ...))``:
     the error is raised on the host after the call. Without it, a NaN input gives NaN outputs
     (never a finite wrong answer).
     """
     signature = inspect.signature(fn)
 
-    def body(*args, **kwargs):
+    def body(static, *args, **kwargs):
+        kwargs.update(static)
         bound = signature.bind(*args, **kwargs)
         model = next((v for v in bound.arguments.values() if isinstance(v, Model)), None)
         for name, value in bound.arguments.items():
@@ -89,17 +95,50 @@ def checked(fn):
                 _check_finite(f"`{name}`", jnp.asarray(value))
                 if name == "q" and model is not None:
                     _check_quaternions(model, jnp.asarray(value))
-        return fn(*args, **kwargs)
+        out = fn(*args, **kwargs)
+        _check_outputs(getattr(fn, "__name__", "the function"), out)
+        return out
 
-    checked_body = jax.jit(checkify.checkify(body))
+    @functools.lru_cache(maxsize=32)
+    def compiled(static_items):
+        """One compiled check per set of static keyword values (strings, bools: a method
+        name, a flag)."""
+        return jax.jit(checkify.checkify(functools.partial(body, dict(static_items))))
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
-        error, out = checked_body(*args, **kwargs)
+        static = tuple(sorted((k, v) for k, v in kwargs.items()
+                              if isinstance(v, (str, bool)) or v is None))
+        dynamic = {k: v for k, v in kwargs.items() if k not in dict(static)}
+        error, out = compiled(static)(*args, **dynamic)
         error.throw()
         return out
 
     return wrapper
+
+
+#: Names of the outputs of the functions whose outputs are tuples.
+_OUTPUT_NAMES = {"rollout": ("q", "qd"), "step": ("q_next", "qd_next"),
+                 "euler_torques": ("taus", "qd")}
+
+
+def _check_outputs(name: str, out):
+    """Every floating-point output is finite; the first bad entry of a 2-D one is reported as
+    (step, coordinate): its rows are steps for trajectories."""
+    leaves = jax.tree_util.tree_leaves(out)
+    labels = _OUTPUT_NAMES.get(name, ())
+    for k, x in enumerate(leaves):
+        if not _is_float_array(x):
+            continue
+        label = f"output {k}" + (f" ({labels[k]})" if k < len(labels) else "")
+        flat = ~jnp.isfinite(x.reshape(-1))
+        i = jnp.argmax(flat)
+        if x.ndim == 2:
+            checkify.check(~jnp.any(flat), f"{label} of {name} is non-finite: first at step "
+                           "{s}, coordinate {c}", s=i // x.shape[1], c=i % x.shape[1])
+        else:
+            checkify.check(~jnp.any(flat), f"{label} of {name} is non-finite: first at flat "
+                           "index {i}", i=i)
 
 
 def _is_float_array(x) -> bool:

@@ -6,15 +6,28 @@ joint forces are ``tau`` (held constant over the step) plus the passive viscous 
 
 Methods (``METHODS``):
 
-* ``"semi_implicit_euler"``: ``qd' = qd + dt qdd(q, qd)``, then ``q' = q (+) dt qd'``
-  (MuJoCo's ``Euler`` integrator for a model without damping: MuJoCo treats damping
-  implicitly, jaxdyn explicitly). First order, one ABA per step.
+* ``"semi_implicit_euler"`` (the default): MuJoCo's ``Euler`` integrator. The acceleration
+  treats the joint damping implicitly, ``a = (M + dt D)^-1 M a_explicit`` with ``D =
+  diag(damping)`` (in the velocity coordinates of the step, world-frame linear velocity for
+  free joints, as MuJoCo's ``qvel``), then ``qd' = qd + dt a``, ``q' = q (+) dt qd'``. Equal
+  to ``mj_step`` with default flags (constraints aside) on damped models; stable for any
+  damping, however stiff against light links. One ABA, one CRBA and one Cholesky solve.
+  (MuJoCo's ``implicitfast`` does the same for joint damping; it differs only where actuators
+  have velocity gains, which jaxdyn does not model.)
+* ``"semi_implicit_euler_explicit_damping"``: the same with the damping explicit, ``a =
+  a_explicit`` (MuJoCo's Euler with ``mjDSBL_EULERDAMP``): one ABA per step, unstable once
+  ``dt`` exceeds about ``2 m / d`` for the lightest mode (``m`` its inertia, ``d`` its
+  damping).
 * ``"rk4"``: the classical Runge-Kutta tableau, every stage's configuration taken from the
   step's start, ``q_i = q (+) dt sum_j a_ij k_j``. For ball and free joints the orientation
   rates ``k_j`` are mapped into the Lie algebra by ``dexp^-1`` (Runge-Kutta-Munthe-Kaas),
   which keeps the method fourth order for every joint type (adding the body angular
   velocities directly would be second order). It agrees with MuJoCo's ``RK4`` integrator to
-  rounding (tests/test_integrators.py). Four ABAs per step.
+  rounding (tests/test_integrators.py). Four ABAs per step. Damping is explicit here: RK4 is
+  stable for a damped mode only while ``dt d / m <= 2.78`` (its stability interval on the
+  negative real axis), so stiff damping needs ``dt`` below ``2.78 m / d``; an implicit
+  Runge-Kutta method would need a Newton solve per stage, so none is offered. Use
+  ``semi_implicit_euler`` for stiffly damped robots.
 
 ``(+)`` is ``integrate_configuration``, which keeps quaternions unit. Free joints are
 integrated with their linear velocity in the world frame (``R v``, MuJoCo's ``qvel``): a
@@ -31,16 +44,18 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import jax.scipy.linalg as jsl
 
 from . import spatial
 from .checks import _check_vector, check_state
-from .dynamics import forward_dynamics, inverse_dynamics
+from .dynamics import forward_dynamics, inverse_dynamics, mass_matrix
 from .joints import difference_configuration, integrate_configuration
 from .model import BALL, FREE, Model
 
 SEMI_IMPLICIT_EULER = "semi_implicit_euler"
+SEMI_IMPLICIT_EULER_EXPLICIT_DAMPING = "semi_implicit_euler_explicit_damping"
 RK4 = "rk4"
-METHODS = (SEMI_IMPLICIT_EULER, RK4)
+METHODS = (SEMI_IMPLICIT_EULER, SEMI_IMPLICIT_EULER_EXPLICIT_DAMPING, RK4)
 
 # Butcher tableau of the classical RK4: stage coefficients a_ij and weights b_i.
 _RK4_A = ((), (0.5,), (0.0, 0.5), (0.0, 0.0, 1.0))
@@ -97,11 +112,21 @@ def _qdd(model: Model, q, qd, tau, f_ext):
     return forward_dynamics(model, q, qd, tau - model.damping * qd, f_ext)
 
 
-def _semi_implicit_euler(model, q, qd, tau, dt, f_ext):
-    w = _world_velocity(model, q, qd) + dt * _world_acceleration(
-        model, q, qd, _qdd(model, q, qd, tau, f_ext))
+def _semi_implicit_euler(model, q, qd, tau, dt, f_ext, implicit_damping=True):
+    # a: d/dt of the world velocity, in the step's body coordinates (T^-1 of it)
+    a = _body_velocity(model, q, _world_acceleration(model, q, qd,
+                                                     _qdd(model, q, qd, tau, f_ext)))
+    if implicit_damping:  # (M + dt D) a_implicit = M a_explicit (MuJoCo's Euler)
+        M = mass_matrix(model, q)
+        a = jsl.cho_solve(jsl.cho_factor(M + dt * jnp.diag(model.damping.astype(M.dtype))),
+                          M @ a)
+    w = _world_velocity(model, q, qd) + dt * _world_velocity(model, q, a)
     q_next = integrate_configuration(model, q, _body_velocity(model, q, w), dt)
     return q_next, _body_velocity(model, q_next, w)
+
+
+def _semi_implicit_euler_explicit_damping(model, q, qd, tau, dt, f_ext):
+    return _semi_implicit_euler(model, q, qd, tau, dt, f_ext, implicit_damping=False)
 
 
 def _rotation_joints(model: Model):
@@ -151,7 +176,9 @@ def _rk4(model, q, qd, tau, dt, f_ext):
     return q_next, _body_velocity(model, q_next, w0 + dt * wdot_mean)
 
 
-_STEPPERS = {SEMI_IMPLICIT_EULER: _semi_implicit_euler, RK4: _rk4}
+_STEPPERS = {SEMI_IMPLICIT_EULER: _semi_implicit_euler,
+             SEMI_IMPLICIT_EULER_EXPLICIT_DAMPING: _semi_implicit_euler_explicit_damping,
+             RK4: _rk4}
 
 
 @functools.partial(jax.jit, static_argnames=("method",))
@@ -230,18 +257,21 @@ def trajectory_inverse_dynamics(model: Model, q, qd, qdd, f_ext=None):
     return jax.vmap(lambda *x: inverse_dynamics(model, *x))(q, qd, qdd, f_ext)
 
 
-@jax.jit
-def euler_torques(model: Model, q, qd0, dt):
-    """The torques under which ``rollout(model, q[0], qd0, taus, dt)`` (semi-implicit Euler)
-    passes exactly through the configurations ``q[1:]``: the discrete inverse dynamics that a
-    direct transcription (collocation) of a trajectory optimisation constrains.
+@functools.partial(jax.jit, static_argnames=("method",))
+def euler_torques(model: Model, q, qd0, dt, method: str = SEMI_IMPLICIT_EULER):
+    """The torques under which ``rollout(model, q[0], qd0, taus, dt, method)`` (semi-implicit
+    Euler) passes exactly through the configurations ``q[1:]``: the discrete inverse dynamics
+    that a direct transcription (collocation) of a trajectory optimisation constrains.
 
     With ``u_k = difference_configuration(q_k, q_{k+1}, dt)``, the step's new velocity is
     ``qd_{k+1} = u_k`` (moved to ``q_{k+1}`` for free joints), its acceleration
-    ``(qd_{k+1} - qd_k) / dt``, and ``tau_k`` is ``inverse_dynamics`` there plus the damping.
+    ``(qd_{k+1} - qd_k) / dt``, and ``tau_k`` is ``inverse_dynamics`` there plus the damping
+    at the new velocity ``damping * u_k`` (implicit damping, the default method) or at the
+    old one ``damping * qd_k`` (``"semi_implicit_euler_explicit_damping"``).
 
     Args:
         q: (T + 1, nq) configurations. qd0: (nv,) initial velocity. dt: scalar step (s).
+        method: ``"semi_implicit_euler"`` or ``"semi_implicit_euler_explicit_damping"``.
     Returns:
         (taus (T, nv), qd (T + 1, nv)): the torques and the velocities of the rollout.
     """
@@ -249,6 +279,10 @@ def euler_torques(model: Model, q, qd0, dt):
     if q.ndim != 2 or q.shape[1] != model.nq or q.shape[0] < 2:
         raise ValueError(f"`q` must have shape (T + 1, {model.nq}) with T >= 1 (the model's "
                          f"nq), got shape {tuple(q.shape)}")
+    if method not in (SEMI_IMPLICIT_EULER, SEMI_IMPLICIT_EULER_EXPLICIT_DAMPING):
+        raise ValueError(f"euler_torques inverts a semi-implicit Euler step: method must be "
+                         f"{SEMI_IMPLICIT_EULER!r} or {SEMI_IMPLICIT_EULER_EXPLICIT_DAMPING!r},"
+                         f" got {method!r}")
     q = q.astype(model.dtype)
     qd0 = _check_vector(model, "qd0", qd0, model.nv, "nv")
     dt = jnp.asarray(dt, model.dtype)
@@ -259,5 +293,6 @@ def euler_torques(model: Model, q, qd0, dt):
     w_now = jax.vmap(lambda a, v: _world_velocity(model, a, v))(q[:-1], qd[:-1])
     qdd = jax.vmap(lambda a, v, wd: _body_acceleration(model, a, v, wd))(
         q[:-1], qd[:-1], (w_next - w_now) / dt)
-    taus = trajectory_inverse_dynamics(model, q[:-1], qd[:-1], qdd) + model.damping * qd[:-1]
+    damped = u if method == SEMI_IMPLICIT_EULER else qd[:-1]
+    taus = trajectory_inverse_dynamics(model, q[:-1], qd[:-1], qdd) + model.damping * damped
     return taus, qd

@@ -76,6 +76,90 @@ def test_passive_swing_matches_mujoco(name, dtype):
 
 
 # --------------------------------------------------------------------------------------------
+# Stiff damping: implicit in semi-implicit Euler, as MuJoCo's Euler
+
+
+def _stiff_arm(floating: bool, dtype=np.float64):
+    """A light arm with the damping of real URDFs (the Unitree Z1's: 1-2 N m s/rad against a
+    smallest inertia of ~3e-4 kg m^2, time constant ~0.2 ms against dt = 2 ms)."""
+    b = jaxdyn.ModelBuilder(gravity=(0, 0, -9.81), source="stiff_arm")
+    if floating:
+        b.add_body("base", joint="free", mass=2.0, inertia=np.diag([0.02, 0.03, 0.04]),
+                   armature=0.05, damping=0.5)
+    else:
+        b.add_body("base", joint="fixed", mass=2.0, inertia=np.diag([0.02, 0.03, 0.04]))
+    axes = [(0, 0, 1), (0, 1, 0), (0, 1, 0), (1, 0, 0)]
+    parent = "base"
+    for i, axis in enumerate(axes):
+        b.add_body(f"l{i}", parent=parent, joint="revolute", axis=axis, xyz=(0, 0, 0.08),
+                   mass=0.3, com=(0.02, 0.0, 0.04), inertia=np.diag([3e-4, 3e-4, 2e-4]),
+                   damping=(1.0, 2.0, 1.5, 1.0)[i], armature=1e-5)
+        parent = f"l{i}"
+    return b.build(dtype)
+
+
+@pytest.mark.parametrize("floating", [False, True])
+def test_damped_euler_matches_mujoco(floating):
+    """300 steps of 2 ms, random start and torques: semi_implicit_euler equals MuJoCo's Euler
+    (implicit damping, default flags, constraints off) to 1e-10, and stays finite, where
+    explicit damping (MuJoCo's mjDSBL_EULERDAMP) and RK4 blow up."""
+    mujoco = pytest.importorskip("mujoco")
+    from reference import MujocoMap
+
+    model = _stiff_arm(floating)
+    mj = mujoco.MjModel.from_xml_string(jaxdyn.to_mjcf(model))
+    mj.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
+    mj.opt.timestep, steps, dt = 2e-3, 300, 2e-3
+    mm = MujocoMap(model, mj)
+    q0, qd0 = _state(model, seed=4, scale=1.0)
+    taus = jnp.asarray(np.random.default_rng(4).normal(size=(steps, model.nv)))
+    q, qd = jax.device_get(jaxdyn.rollout(model, q0, qd0, taus, dt))
+    d = mujoco.MjData(mj)
+    d.qpos[:], d.qvel[:] = mm.qpos(q0), mm.qvel(q0, qd0)
+    for k in range(steps):
+        d.qfrc_applied[:] = np.linalg.solve(mm.T(q[k]).T, np.asarray(taus[k]))
+        mujoco.mj_step(mj, d)
+        assert_close(mm.qpos(q[k + 1]), d.qpos, np.float64, 1e-10, what=f"qpos step {k}")
+        assert_close(mm.qvel(q[k + 1], qd[k + 1]), d.qvel, np.float64, 1e-10,
+                     what=f"qvel step {k}")
+    assert np.all(np.isfinite(q)) and np.abs(qd).max() < 1e3
+    for method in ("semi_implicit_euler_explicit_damping", "rk4"):
+        _, qd_x = jaxdyn.rollout(model, q0, qd0, taus, dt, method=method)
+        assert not np.all(np.abs(np.asarray(qd_x)) < 1e6), f"{method} did not blow up"
+
+
+def test_blown_up_rollout_is_reported():
+    """Under jaxdyn.checked, a rollout that becomes non-finite raises, naming the output and
+    the first bad step; the stable method passes."""
+    model = _stiff_arm(False)
+    q0, qd0 = _state(model, seed=4, scale=1.0)
+    taus = jnp.zeros((400, model.nv))
+    rollout = jaxdyn.checked(jaxdyn.rollout)
+    with pytest.raises(ValueError, match=r"output \d \(q+d?\) of rollout is non-finite: first "
+                                         r"at step \d+, coordinate \d"):
+        rollout(model, q0, qd0, taus, 2e-3, method="semi_implicit_euler_explicit_damping")
+    q, _ = rollout(model, q0, qd0, taus, 2e-3)
+    assert np.all(np.isfinite(np.asarray(q)))
+
+
+def test_implicit_euler_step_gradients():
+    """Derivatives of the implicit-damping step with respect to the state, the torques, dt
+    and the damping, forward and reverse mode, against central differences (floating)."""
+    from conftest import check_derivatives
+
+    model = _stiff_arm(True)
+    q0, qd0 = _state(model, seed=2, scale=0.5)
+    tau = jnp.asarray(np.random.default_rng(2).normal(size=model.nv))
+
+    def f(qd, tau, dt, damping):
+        m = model.replace(damping=damping)
+        q1, qd1 = jaxdyn.step(m, q0, qd, tau, dt)
+        return jnp.concatenate([q1, qd1])
+
+    check_derivatives(f, (qd0, tau, jnp.asarray(2e-3), model.damping), rtol=1e-6)
+
+
+# --------------------------------------------------------------------------------------------
 # Energy and order of accuracy
 
 
@@ -174,15 +258,16 @@ def test_vmap_over_states_torques_and_models():
 # Discrete inverse dynamics
 
 
+@pytest.mark.parametrize("method", ["semi_implicit_euler", "semi_implicit_euler_explicit_damping"])
 @pytest.mark.parametrize("name", ["panda", "mixed_tree"])
-def test_euler_torques_invert_the_rollout(name, dtype):
+def test_euler_torques_invert_the_rollout(name, method, dtype):
     """euler_torques(rollout(taus)) == taus: the torques that make semi-implicit Euler pass
-    through given configurations (damping included)."""
+    through given configurations (damping included, implicit or explicit)."""
     model = _robot(name, dtype).replace(damping=jnp.full(_robot(name, dtype).nv, 0.2, dtype))
     q0, qd0 = _state(model, seed=5)
     taus = jnp.asarray(np.random.default_rng(5).normal(size=(STEPS, model.nv)), dtype)
-    q, qd = jaxdyn.rollout(model, q0, qd0, taus, 0.01)
-    taus_back, qd_back = jaxdyn.euler_torques(model, q, qd0, 0.01)
+    q, qd = jaxdyn.rollout(model, q0, qd0, taus, 0.01, method=method)
+    taus_back, qd_back = jaxdyn.euler_torques(model, q, qd0, 0.01, method=method)
     # float32: velocities are differences of configurations over dt, accelerations over dt^2
     assert_close(taus_back, taus, dtype, 1e-8 if dtype == np.float64 else 0.1, what="tau")
     assert_close(qd_back, qd, dtype, 1e-10 if dtype == np.float64 else 1e-3, what="qd")

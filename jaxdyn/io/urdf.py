@@ -21,9 +21,10 @@ How a URDF becomes a Model:
   never matters); with ``floating_base=True`` it gets a ``"free"`` joint named
   ``"root_joint"`` (Pinocchio's name for ``JointModelFreeFlyer``).
 * Joint types: revolute, continuous, prismatic, fixed. ``planar`` and ``floating`` are not
-  supported. Mimic joints are not supported (error) unless ``ignore_mimic=True``, which treats
-  them as independent joints, as Pinocchio's URDF parser does by default. A mimic tag on a
-  fixed joint is ignored (nothing moves).
+  supported. Mimic joints are an error unless ``couple_mimic=True`` (a
+  ``jaxdyn.coupling.Coupled``: followers move with their leaders, reduced coordinates, as
+  Pinocchio's ``mimic=True``) or ``ignore_mimic=True`` (independent joints, as Pinocchio's
+  URDF parser does by default). A mimic tag on a fixed joint is ignored (nothing moves).
 
 yourdfpy recovers from malformed XML (it logs and returns a partial model) and fills missing
 inertia entries with 1.0, so the file is first parsed strictly with lxml and checked here:
