@@ -1,27 +1,29 @@
-"""Batched trajectory optimisation on the Panda: many point-to-point reaching tasks at once.
+"""Batched trajectory optimisation on the Panda: many point-to-point reaching tasks at once,
+in continuous time.
 
     python examples/trajopt.py                          # 512 tasks, PNGs in examples/figures/
     python examples/trajopt.py --quick --out /tmp/to    # what make test runs (8 tasks)
 
 Each task: from rest at a start configuration, bring the hand's tool centre point (the
-Franka Hand's ``panda_hand_tcp``) to a goal position in ``T`` steps of ``dt`` and stop there,
-with minimum effort ``sum_k |tau_k / tau_max|^2 dt``, within the torque limits (Franka's
-datasheet: 87 N m for joints 1-4, 12 N m for 5-7) and the joint limits.
+Franka Hand's ``panda_hand_tcp``) to a goal position in ``T`` intervals of ``dt`` and stop
+there, with minimum effort ``sum_k |tau_k / tau_max|^2 dt``, within the torque, joint and
+joint-speed limits of Franka's datasheet (87 / 12 N m; 2.175 / 2.61 rad/s).
 
-Direct transcription: the decision variables are the configurations ``q_1 .. q_T``; the torques
-are the discrete inverse dynamics of semi-implicit Euler, ``jaxdyn.euler_torques`` (so a
-``jaxdyn.rollout`` of them passes through the ``q_k`` exactly). The goal, the final rest and
-the limits are quadratic penalties (hinges for the limits), so the problem is a nonlinear
+Multiple shooting: the decision variables are, per interval ``k``, the torque ``tau_k`` (held
+over the interval) and the state ``x_{k+1} = (q_{k+1}, qd_{k+1})`` at its end. The defects
+``x_{k+1} - Phi(x_k, tau_k)``, with ``Phi`` RK4 (``--substeps`` steps per interval) through
+``jaxdyn.forward_dynamics``, are residuals with a large weight; the goal, the final rest and
+the limits are quadratic penalties (hinges for the limits). So the problem is a nonlinear
 least-squares problem, solved by Levenberg-Marquardt (damped Gauss-Newton) with one damping
-per task. ``tau_k`` depends only on ``q_{k-1}, q_k, q_{k+1}``: its Jacobian comes per window from
-``jaxdyn.inverse_dynamics_derivatives`` by the chain rule, and the normal equations are
-banded (assembled dense here, 7 T unknowns per task). Every task's
-iteration is one ``jax.vmap``-ed function.
+per task. A defect couples only ``(tau_k, x_{k+1})`` with ``x_k``: the normal equations are
+block tridiagonal (blocks of 21), solved by a block Thomas recursion (a ``lax.scan``). The
+Jacobians of ``Phi`` are forward mode through RK4 with the derivatives of forward dynamics
+from ``jaxdyn.forward_dynamics_derivatives`` (a ``custom_jvp``). Every task's iteration is
+one ``jax.vmap``-ed function, started coarse to fine.
 
-A task counts as solved when, replaying its torques through ``jaxdyn.rollout`` from the start,
-the hand ends within 1 mm of the goal at a joint speed below 0.01 rad/s, with every torque
-and joint within its limits. The same torques are also replayed through RK4 at dt / 10 to
-show the discretisation error of the transcription.
+A task counts as solved when its torques, replayed (zero-order hold) through
+``jaxdyn.rollout`` with RK4 at ``dt / 10`` from the start, bring the hand within 1 mm of the
+goal at a joint speed below 0.01 rad/s, with every torque, joint and speed within its limits.
 """
 
 from __future__ import annotations
@@ -38,12 +40,15 @@ import jaxdyn
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 TAU_MAX = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])  # N m, Franka datasheet
+QD_MAX = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])  # rad/s, datasheet
 Q_HOME = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
 TCP = "panda_hand_tcp"
-# penalty weights: goal (per m^2), final joint speed (per (rad/s)^2), limit hinges
-W_GOAL, W_REST, W_LIMIT = 1e6, 1e3, 1e4
+# penalty weights: defects, goal (per m^2), final joint speed (per (rad/s)^2), limit hinges
+W_DEFECT, W_GOAL, W_REST, W_LIMIT = 1e8, 1e7, 1e5, 1e4
 # the hinges start this far inside the limits, so that the penalised optimum respects them
-MARGIN_Q, MARGIN_TAU = 1e-3, 1e-2  # rad; fraction of tau_max
+MARGIN_Q, MARGIN_QD, MARGIN_TAU = 1e-3, 1e-2, 1e-2  # rad; rad/s; fraction of tau_max
+REPLAY = 10  # RK4 steps per interval in the replay that decides "solved"
+NX, NU = 14, 7  # state (q, qd) and torque sizes; a block of unknowns is (tau_k, x_{k+1})
 
 
 def tasks(key, model, n):
@@ -59,180 +64,236 @@ def tasks(key, model, n):
 
 def tcp_position(model, q):
     X = jaxdyn.frame_poses(model, q)
-    i = model.frame_names.index(TCP)
-    return X[1][i]
+    return X[1][model.frame_names.index(TCP)]
+
+
+def forward_dynamics_with_analytic_jvp(model):
+    """``forward_dynamics(model, q, qd, tau)`` whose forward-mode derivative comes from
+    ``forward_dynamics_derivatives`` (once per state, whatever the number of tangents)."""
+
+    @jax.custom_jvp
+    def fd(q, qd, tau):
+        return jaxdyn.forward_dynamics(model, q, qd, tau)
+
+    @fd.defjvp
+    def fd_jvp(primals, tangents):
+        q, qd, tau = primals
+        dq, dqd, Minv = jaxdyn.forward_dynamics_derivatives(model, q, qd, tau)
+        tq, tqd, ttau = tangents  # the Panda's joints are revolute: q's tangent space is q's
+        return fd(q, qd, tau), dq @ tq + dqd @ tqd + Minv @ ttau
+
+    return fd
 
 
 class Problem:
-    """One reaching task's residuals, in windows ``(q_{k-1}, q_k, q_{k+1})``, k = 0 .. T-1."""
+    """One reaching task: unknowns ``z`` (T, 21) = per interval ``(tau_k, q_{k+1}, qd_{k+1})``
+    from the fixed ``x_0 = (q_start, 0)``."""
 
-    def __init__(self, model, steps, dt):
-        self.model, self.T, self.dt = model, steps, dt
+    def __init__(self, model, steps, dt, substeps):
+        self.model, self.T, self.dt, self.substeps = model, steps, dt, substeps
         self.tau_max = jnp.asarray(TAU_MAX, model.dtype)
+        self.qd_max = jnp.asarray(QD_MAX, model.dtype) - MARGIN_QD
         self.lower, self.upper = model.q_lower + MARGIN_Q, model.q_upper - MARGIN_Q
+        self.fd = forward_dynamics_with_analytic_jvp(model)
 
-    def padded(self, x, q_start):
-        """(T + 2, 7): ``q_{-1}`` (rest before the start), ``q_0``, then ``x = q_1 .. q_T``."""
-        return jnp.concatenate([q_start[None], q_start[None], x])
+    def flow(self, x, tau):
+        """``Phi``: the state after one interval under ``tau``, RK4 with ``substeps`` steps
+        (for revolute joints the same arithmetic as ``jaxdyn.rollout(..., method="rk4")``).
+        Stages and steps are scans, so forward dynamics is compiled once."""
+        h = self.dt / self.substeps
+        c = jnp.asarray([0.0, 0.5, 0.5, 1.0], x.dtype)
+        b = jnp.asarray([1.0, 2.0, 2.0, 1.0], x.dtype) / 6.0
 
-    def torques(self, w):
-        """``tau_k`` of the window ``w = (q_{k-1}, q_k, q_{k+1})`` (3, 7): the semi-implicit
-        Euler inverse dynamics (``jaxdyn.euler_torques``; for the Panda's revolute joints its
-        differences are plain ``(q_{k+1} - q_k) / dt``)."""
-        qd, qdd = self._rates(w)
-        return jaxdyn.inverse_dynamics(self.model, w[1], qd, qdd) + self.model.damping * qd
+        def rk4_step(x, _):
+            def stage(carry, cb):
+                k_prev, acc = carry
+                xi = x + cb[0] * h * k_prev
+                k = jnp.concatenate([xi[7:], self.fd(xi[:7], xi[7:], tau)])
+                return (k, acc + cb[1] * k), None
 
-    def _rates(self, w):
-        return (w[1] - w[0]) / self.dt, (w[2] - 2.0 * w[1] + w[0]) / self.dt ** 2
+            (_, acc), _ = jax.lax.scan(stage, (jnp.zeros_like(x), jnp.zeros_like(x)),
+                                       jnp.stack([c, b], axis=1))
+            return x + h * acc, None
 
-    def torque_jacobian(self, w):
-        """d tau_k / d(q_{k-1}, q_k, q_{k+1}) (7, 21), by the chain rule through
-        ``jaxdyn.inverse_dynamics_derivatives``."""
-        qd, qdd = self._rates(w)
-        dq, dqd, M = jaxdyn.inverse_dynamics_derivatives(self.model, w[1], qd, qdd)
-        dqd = dqd + jnp.diag(self.model.damping)
-        h, h2 = 1.0 / self.dt, 1.0 / self.dt ** 2
-        return jnp.concatenate([-h * dqd + h2 * M, dq + h * dqd - 2.0 * h2 * M, h2 * M], axis=1)
+        x, _ = jax.lax.scan(rk4_step, x, None, length=self.substeps)
+        return x
 
-    def step_terms(self, w):
-        """Residuals of window ``w`` (effort and torque limits of ``tau_k``, joint limits of
-        ``q_{k+1}``), with their Gauss-Newton blocks ``H`` (21, 21) and ``g`` (21,). The
-        hinges' derivatives are diagonal, so ``J^T J`` is formed without the full ``J``."""
-        tau = self.torques(w)
+    def states(self, z, q_start):
+        """(T + 1, 14): ``x_0 .. x_T``."""
+        x0 = jnp.concatenate([q_start, jnp.zeros_like(q_start)])
+        return jnp.concatenate([x0[None], z[:, NU:]])
+
+    def defects(self, z, q_start):
+        x = self.states(z, q_start)
+        return x[1:] - jax.vmap(self.flow)(x[:-1], z[:, :NU])
+
+    def local_residuals(self, v):
+        """Residuals of one block ``v = (tau_k, q_{k+1}, qd_{k+1})`` alone (effort, torque,
+        joint and speed limits) and their derivatives (each depends on one unknown)."""
+        tau, q, qd = v[:NU], v[NU:NU + 7], v[NU + 7:]
         s = tau / self.tau_max
-        excess = jnp.abs(s) - (1.0 - MARGIN_TAU)
-        r_eff = np.sqrt(self.dt) * s
-        r_tau = np.sqrt(W_LIMIT) * jax.nn.relu(excess)
-        d_eff = np.sqrt(self.dt) / self.tau_max
-        d_tau = np.sqrt(W_LIMIT) * jnp.sign(s) * (excess > 0) / self.tau_max
-        Jt = self.torque_jacobian(w)
-        H = Jt.T @ ((d_eff ** 2 + d_tau ** 2)[:, None] * Jt)
-        g = Jt.T @ (d_eff * r_eff + d_tau * r_tau)
-        q = w[2]
-        r_up = np.sqrt(W_LIMIT) * jax.nn.relu(q - self.upper)
-        r_lo = np.sqrt(W_LIMIT) * jax.nn.relu(self.lower - q)
-        d_up = np.sqrt(W_LIMIT) * (q > self.upper)
-        d_lo = np.sqrt(W_LIMIT) * (q < self.lower)
-        H = H.at[14:, 14:].add(jnp.diag(d_up ** 2 + d_lo ** 2))
-        g = g.at[14:].add(d_up * r_up - d_lo * r_lo)
-        return jnp.concatenate([r_eff, r_tau, r_up, r_lo]), H, g
-
-    def step_residual(self, w):
-        tau = self.torques(w)
-        s = tau / self.tau_max
-        return jnp.concatenate([
+        r = jnp.concatenate([
             np.sqrt(self.dt) * s,
             np.sqrt(W_LIMIT) * jax.nn.relu(jnp.abs(s) - (1.0 - MARGIN_TAU)),
-            np.sqrt(W_LIMIT) * jax.nn.relu(w[2] - self.upper),
-            np.sqrt(W_LIMIT) * jax.nn.relu(self.lower - w[2])])
+            np.sqrt(W_LIMIT) * jax.nn.relu(q - self.upper),
+            np.sqrt(W_LIMIT) * jax.nn.relu(self.lower - q),
+            np.sqrt(W_LIMIT) * jax.nn.relu(jnp.abs(qd) - self.qd_max)])
+        return r
 
-    def terminal(self, x_last2, goal):
-        """Goal and final-rest residuals (10,) of ``(q_{T-1}, q_T)``."""
-        return jnp.concatenate([
-            np.sqrt(W_GOAL) * (tcp_position(self.model, x_last2[1]) - goal),
-            np.sqrt(W_REST) * (x_last2[1] - x_last2[0]) / self.dt])
+    def terminal(self, x_T, goal):
+        """Goal and final-rest residuals (10,)."""
+        return jnp.concatenate([np.sqrt(W_GOAL) * (tcp_position(self.model, x_T[:7]) - goal),
+                                np.sqrt(W_REST) * x_T[7:]])
 
-    def windows(self, x, q_start):
-        Q = self.padded(x, q_start)
-        return jnp.stack([Q[k:k + 3] for k in range(self.T)])  # (T, 3, 7)
+    def cost(self, z, q_start, goal):
+        d = self.defects(z, q_start)
+        r = jax.vmap(self.local_residuals)(z)
+        return (W_DEFECT * jnp.sum(d ** 2) + jnp.sum(r ** 2)
+                + jnp.sum(self.terminal(z[-1, NU:], goal) ** 2))
 
-    def cost(self, x, q_start, goal):
-        r = jax.vmap(self.step_residual)(self.windows(x, q_start))
-        return jnp.sum(r ** 2) + jnp.sum(self.terminal(x[-2:], goal) ** 2)
+    def normal_equations(self, z, q_start):
+        """Gauss-Newton ``J^T J`` as block-tridiagonal blocks (diagonal (T, 21, 21), below
+        the diagonal (T - 1, 21, 21): block ``k`` against block ``k - 1``) and ``J^T r``
+        (T, 21), without the terminal residual."""
+        x = self.states(z, q_start)
+        Phi, (dPhi_dx, dPhi_du) = jax.vmap(lambda x, u: (self.flow(x, u), jax.jacfwd(
+            self.flow, argnums=(0, 1))(x, u)))(x[:-1], z[:, :NU])
+        d = x[1:] - Phi  # (T, 14)
+        eye = jnp.eye(NX, dtype=z.dtype)
+        A = jnp.concatenate([-dPhi_du, jnp.broadcast_to(eye, (self.T, NX, NX))], axis=2)
+        E = -dPhi_dx  # d defect_k / d x_k, x_k the last 14 unknowns of block k - 1
+        w = W_DEFECT
+        diag = w * jnp.einsum("kia,kib->kab", A, A)
+        diag = diag.at[:-1, NU:, NU:].add(w * jnp.einsum("kia,kib->kab", E[1:], E[1:]))
+        below = jnp.zeros((self.T - 1, NU + NX, NU + NX), z.dtype)
+        below = below.at[:, :, NU:].set(w * jnp.einsum("kia,kib->kab", A[1:], E[1:]))
+        g = w * jnp.einsum("kia,ki->ka", A, d)
+        g = g.at[:-1, NU:].add(w * jnp.einsum("kia,ki->ka", E[1:], d[1:]))
+        r, Jr = jax.vmap(lambda v: (self.local_residuals(v),
+                                    jax.jacfwd(self.local_residuals)(v)))(z)
+        diag = diag + jnp.einsum("kia,kib->kab", Jr, Jr)
+        g = g + jnp.einsum("kia,ki->ka", Jr, r)
+        return diag, below, g
 
-    def normal_equations(self, x, q_start, goal):
-        """Gauss-Newton ``H = J^T J`` (7T, 7T) and ``g = J^T r`` (7T,), assembled from the
-        windows' blocks and the terminal residual's Jacobian."""
-        _, Hk, gk = jax.vmap(self.step_terms)(self.windows(x, q_start))
-        # window k covers the blocks k, k+1, k+2 of (q_{-1} .. q_T); one scatter-add each
-        T, nb = self.T, self.T + 2
-        a = np.arange(3)
-        rows = (np.arange(T)[:, None, None] + a[None, :, None]) * np.ones((1, 1, 3), int)
-        cols = (np.arange(T)[:, None, None] + a[None, None, :]) * np.ones((1, 3, 1), int)
-        blocks = Hk.reshape(T, 3, 7, 3, 7).transpose(0, 1, 3, 2, 4)  # (T, 3, 3, 7, 7)
-        H = jnp.zeros((nb, nb, 7, 7), x.dtype).at[rows, cols].add(blocks)
-        H = H.transpose(0, 2, 1, 3).reshape(7 * nb, 7 * nb)
-        g = jnp.zeros((nb, 7), x.dtype).at[np.arange(T)[:, None] + a].add(
-            gk.reshape(T, 3, 7)).reshape(-1)
-        r_T = self.terminal(x[-2:], goal)
-        J_T = jax.jacfwd(self.terminal)(x[-2:], goal).reshape(r_T.shape[0], 14)
-        H = H.at[-14:, -14:].add(J_T.T @ J_T)
-        g = g.at[-14:].add(J_T.T @ r_T)
-        return H[14:, 14:], g[14:]
+
+def block_tridiagonal_solve(diag, below, g):
+    """``H x = g`` for a symmetric block-tridiagonal ``H`` (blocks ``diag`` (T, n, n) and
+    ``below`` (T - 1, n, n), ``H[k, k-1] = below[k-1]``): block Thomas elimination."""
+
+    def forward(carry, blocks):
+        S_prev, y_prev = carry
+        B, D, gk = blocks
+        L = jnp.linalg.solve(S_prev, B.T).T  # B S_prev^-1
+        S = D - L @ B.T
+        y = gk - L @ y_prev
+        return (S, y), (S, y)
+
+    S0, y0 = diag[0], g[0]
+    _, (S, y) = jax.lax.scan(forward, (S0, y0), (below, diag[1:], g[1:]))
+    S = jnp.concatenate([S0[None], S])
+    y = jnp.concatenate([y0[None], y])
+
+    def backward(x_next, blocks):
+        S_k, y_k, B_next = blocks
+        x = jnp.linalg.solve(S_k, y_k - B_next.T @ x_next)
+        return x, x
+
+    x_last = jnp.linalg.solve(S[-1], y[-1])
+    _, xs = jax.lax.scan(backward, x_last, (S[:-1], y[:-1], below), reverse=True)
+    return jnp.concatenate([xs, x_last[None]])
 
 
-def levenberg_marquardt_step(problem, x, lam, q_start, goal):
-    """One damped Gauss-Newton step of one task; returns (x, lam, cost)."""
-    cost = problem.cost(x, q_start, goal)
-    H, g = problem.normal_equations(x, q_start, goal)
-    D = jnp.diag(H) + 1e-9
-    delta = jnp.linalg.solve(H + lam * jnp.diag(D), -g).reshape(x.shape)
-    trial = problem.cost(x + delta, q_start, goal)
+def levenberg_marquardt_step(problem, z, lam, q_start, goal):
+    """One damped Gauss-Newton step of one task; returns (z, lam, cost)."""
+    cost = problem.cost(z, q_start, goal)
+    diag, below, g = problem.normal_equations(z, q_start)
+    r_T = problem.terminal(z[-1, NU:], goal)
+    J_T = jax.jacfwd(problem.terminal)(z[-1, NU:], goal)
+    diag = diag.at[-1, NU:, NU:].add(J_T.T @ J_T)
+    g = g.at[-1, NU:].add(J_T.T @ r_T)
+    scale = jnp.diagonal(diag, axis1=1, axis2=2) + 1e-9
+    damped = diag + lam * jax.vmap(jnp.diag)(scale)
+    delta = block_tridiagonal_solve(damped, below, -g)
+    trial = problem.cost(z + delta, q_start, goal)
     better = trial < cost
-    x = jnp.where(better, x + delta, x)
-    lam = jnp.where(better, jnp.maximum(lam / 3.0, 1e-9), lam * 4.0)
-    return x, lam, jnp.minimum(trial, cost)
+    z = jnp.where(better, z + delta, z)
+    lam = jnp.where(better, jnp.maximum(lam / 5.0, 1e-12), lam * 4.0)
+    return z, lam, jnp.minimum(trial, cost)
 
 
 def initial_guess(problem, q_start):
-    """Stay at the start: (n, T, 7) configurations, and the LM damping (n,)."""
-    x = jnp.repeat(q_start[:, None], problem.T, axis=1)
-    return x, jnp.full(q_start.shape[0], 1e-2, x.dtype)
+    """Hold still at the start (gravity torques): (n, T, 21) unknowns, LM damping (n,)."""
+    g = jax.vmap(lambda q: jaxdyn.gravity_forces(problem.model, q))(q_start)
+    block = jnp.concatenate([g, q_start, jnp.zeros_like(q_start)], axis=1)
+    z = jnp.repeat(block[:, None], problem.T, axis=1)
+    return z, jnp.full(q_start.shape[0], 1e-6, z.dtype)
 
 
 def compiled_solver(problem, q_start, goal):
     """The vmapped LM step and cost, compiled for this batch: (step, cost, seconds)."""
     t0 = time.perf_counter()
-    x, lam = initial_guess(problem, q_start)
-    step = jax.jit(jax.vmap(lambda x, lam, q, g: levenberg_marquardt_step(problem, x, lam, q, g)))
-    step = step.lower(x, lam, q_start, goal).compile()
-    cost = jax.jit(jax.vmap(problem.cost)).lower(x, q_start, goal).compile()
+    z, lam = initial_guess(problem, q_start)
+    step = jax.jit(jax.vmap(lambda z, lam, q, g: levenberg_marquardt_step(problem, z, lam, q,
+                                                                          g)))
+    step = step.lower(z, lam, q_start, goal).compile()
+    cost = jax.jit(jax.vmap(problem.cost)).lower(z, q_start, goal).compile()
     return step, cost, time.perf_counter() - t0
 
 
-def upsample(x, q_start, factor):
-    """(n, T, 7) -> (n, factor T, 7): linear interpolation in time (q_0 = q_start)."""
-    Q = jnp.concatenate([q_start[:, None], x], axis=1)
-    s = jnp.arange(1, factor + 1) / factor
-    fine = Q[:, :-1, None] + s[None, None, :, None] * (Q[:, 1:] - Q[:, :-1])[:, :, None]
-    return fine.reshape(x.shape[0], -1, x.shape[2])
+def upsample(z, q_start):
+    """(n, T, 21) -> (n, 2 T, 21): torques repeated, states interpolated at the midpoints."""
+    x0 = jnp.concatenate([q_start, jnp.zeros_like(q_start)], axis=1)
+    x = jnp.concatenate([x0[:, None], z[:, :, NU:]], axis=1)
+    mid = 0.5 * (x[:, :-1] + x[:, 1:])
+    xs = jnp.stack([mid, x[:, 1:]], axis=2).reshape(z.shape[0], -1, NX)
+    taus = jnp.repeat(z[:, :, :NU], 2, axis=1)
+    return jnp.concatenate([taus, xs], axis=2)
 
 
-def solve(problem, step, cost, q_start, goal, iterations, x=None):
-    """Every task at once, ``iterations`` LM steps from ``x`` (default: ``initial_guess``);
-    returns (x, cost history (iters + 1, n))."""
-    x0, lam = initial_guess(problem, q_start)
-    x = x0 if x is None else x
-    history = [np.asarray(cost(x, q_start, goal))]
-    for _ in range(iterations):
-        x, lam, c = step(x, lam, q_start, goal)
+def solve(problem, step, cost, q_start, goal, iterations, z=None, label=""):
+    """Every task at once, ``iterations`` LM steps from ``z`` (default: ``initial_guess``);
+    returns (z, cost history (iters + 1, n)). Prints progress every few iterations."""
+    z0, lam = initial_guess(problem, q_start)
+    z = z0 if z is None else z
+    history = [np.asarray(cost(z, q_start, goal))]
+    t0 = time.perf_counter()
+    for i in range(iterations):
+        z, lam, c = step(z, lam, q_start, goal)
         history.append(np.asarray(c))
-    return x, np.stack(history)
+        if (i + 1) % 5 == 0 or i + 1 == iterations:
+            done = time.perf_counter() - t0
+            print(f"  {label}iteration {i + 1}/{iterations}: median cost "
+                  f"{np.median(history[-1]):.3g}, {done:.0f} s, about "
+                  f"{done / (i + 1) * (iterations - i - 1):.0f} s to go", flush=True)
+    return z, np.stack(history)
 
 
-def verify(model, problem, x, q_start, goal):
-    """Replay each task's torques: semi-implicit Euler at dt (the transcription's own
-    integrator) and RK4 at dt / 10. Returns a dict of per-task arrays."""
+def verify(model, problem, z, q_start, goal):
+    """Replay each task's torques from the start through ``jaxdyn.rollout``: RK4 at
+    ``dt / REPLAY`` (what decides "solved") and RK4 at ``dt / substeps`` (the transcription's
+    own integrator: how well the defects closed). Returns per-task arrays."""
     dt = problem.dt
     zero = jnp.zeros(7, model.dtype)
 
-    def one(x, q0, goal):
-        Q = jnp.concatenate([q0[None], x])
-        taus, _ = jaxdyn.euler_torques(model, Q, zero, dt)
-        q, qd = jaxdyn.rollout(model, q0, zero, taus, dt)
-        q4, qd4 = jaxdyn.rollout(model, q0, zero, jnp.repeat(taus, 10, axis=0), dt / 10,
-                                 method="rk4")
-        return {"taus": taus, "q": q,
+    def one(z, q0, goal):
+        taus = z[:, :NU]
+        q, qd = jaxdyn.rollout(model, q0, zero, jnp.repeat(taus, REPLAY, axis=0), dt / REPLAY,
+                               method="rk4")
+        qs, _ = jaxdyn.rollout(model, q0, zero, jnp.repeat(taus, problem.substeps, axis=0),
+                               dt / problem.substeps, method="rk4")
+        planned = jnp.concatenate([q0[None], z[:, NU:NU + 7]])
+        return {"taus": taus, "q": q[::REPLAY], "qd": qd[::REPLAY],
                 "goal_error": jnp.linalg.norm(tcp_position(model, q[-1]) - goal),
+                "planned_goal_error": jnp.linalg.norm(tcp_position(model, planned[-1]) - goal),
                 "final_speed": jnp.max(jnp.abs(qd[-1])),
-                "tracking": jnp.max(jnp.abs(q - Q)),
-                "rk4_goal_error": jnp.linalg.norm(tcp_position(model, q4[-1]) - goal),
+                "tracking": jnp.max(jnp.abs(qs[::problem.substeps] - planned)),
                 "torque_ratio": jnp.max(jnp.abs(taus) / problem.tau_max),
+                "speed_ratio": jnp.max(jnp.abs(qd) / jnp.asarray(QD_MAX)),
                 "limit_violation": jnp.maximum(jnp.max(q - model.q_upper),
                                                jnp.max(model.q_lower - q)),
                 "effort": jnp.sum((taus / problem.tau_max) ** 2) * dt}
 
-    return jax.device_get(jax.jit(jax.vmap(one))(x, q_start, goal))
+    return jax.device_get(jax.jit(jax.vmap(one))(z, q_start, goal))
 
 
 def main(argv=None):
@@ -242,6 +303,7 @@ def main(argv=None):
     p.add_argument("--iterations", type=int, default=None)
     p.add_argument("--steps", type=int, default=None)
     p.add_argument("--dt", type=float, default=None)
+    p.add_argument("--substeps", type=int, default=2, help="RK4 steps per interval")
     p.add_argument("--no-coarse", dest="coarse", action="store_false",
                    help="no coarse-to-fine start (half the steps, then interpolated)")
     p.add_argument("--out", default=os.path.join(HERE, "figures"))
@@ -250,66 +312,72 @@ def main(argv=None):
     args = p.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     n = args.tasks or (8 if args.quick else 512)
-    iterations = args.iterations or 25  # per level (coarse, then fine)
+    iterations = args.iterations or 40  # per level (coarse, then fine)
     steps = args.steps or (20 if args.quick else 40)  # 1 s either way
     dt = args.dt or (0.05 if args.quick else 0.025)
 
     model = jaxdyn.robots.panda(np.float64, with_hand=True)
-    problem = Problem(model, steps, dt)
+    problem = Problem(model, steps, dt, args.substeps)
     q_start, goal = tasks(jax.random.PRNGKey(args.seed), model, n)
 
     # coarse to fine: solve with half the steps of twice the length, interpolate, refine
-    coarse = Problem(model, steps // 2, 2 * dt) if args.coarse else None
+    coarse = Problem(model, steps // 2, 2 * dt, args.substeps) if args.coarse else None
     t_compile = 0.0
     if coarse is not None:
         coarse_step, coarse_cost, t = compiled_solver(coarse, q_start, goal)
         t_compile += t
     step, cost, t = compiled_solver(problem, q_start, goal)
     t_compile += t
+    print(f"{n} tasks; compiled in {t_compile:.1f} s", flush=True)
     t0 = time.perf_counter()
-    x = None
+    z = None
     if coarse is not None:
-        x, history_coarse = solve(coarse, coarse_step, coarse_cost, q_start, goal, iterations)
-        x = upsample(x, q_start, 2)
-    x, history = solve(problem, step, cost, q_start, goal, iterations, x)
-    jax.block_until_ready(x)
+        z, history_coarse = solve(coarse, coarse_step, coarse_cost, q_start, goal, iterations,
+                                  label="coarse ")
+        z = upsample(z, q_start)
+    z, history = solve(problem, step, cost, q_start, goal, iterations, z, label="fine ")
+    jax.block_until_ready(z)
     t_solve = time.perf_counter() - t0
     if coarse is not None:
         history = np.concatenate([history_coarse, history])
-    v = verify(model, problem, x, q_start, goal)
+    v = verify(model, problem, z, q_start, goal)
 
     solved = ((v["goal_error"] < 1e-3) & (v["final_speed"] < 1e-2) & (v["torque_ratio"] <= 1.0)
-              & (v["limit_violation"] <= 0.0))
+              & (v["speed_ratio"] <= 1.0) & (v["limit_violation"] <= 0.0))
     results = {
-        "tasks": n, "steps": steps, "dt": dt, "iterations": iterations,
-        "solved": int(solved.sum()),
+        "tasks": n, "steps": steps, "dt": dt, "substeps": args.substeps,
+        "iterations": iterations, "solved": int(solved.sum()),
         "cost_initial_median": float(np.median(history[0])),
         "cost_final_median": float(np.median(history[-1])),
         "effort_median": float(np.median(v["effort"])),
         "goal_error_median_mm": 1e3 * float(np.median(v["goal_error"])),
         "goal_error_max_mm": 1e3 * float(np.max(v["goal_error"])),
-        "rk4_goal_error_median_mm": 1e3 * float(np.median(v["rk4_goal_error"])),
+        "goal_error_solved_max_mm": 1e3 * float(np.max(v["goal_error"][solved], initial=0.0)),
+        "planned_goal_error_median_mm": 1e3 * float(np.median(v["planned_goal_error"])),
         "final_speed_max": float(np.max(v["final_speed"])),
         "torque_ratio_max": float(np.max(v["torque_ratio"])),
+        "speed_ratio_max": float(np.max(v["speed_ratio"])),
         "limit_violation_max": float(np.max(v["limit_violation"])),
         "rollout_tracking_max": float(np.max(v["tracking"])),
         "seconds_compile": t_compile, "seconds_solve": t_solve,
         "ms_per_task": 1e3 * t_solve / n, "device": jax.devices()[0].device_kind,
     }
-    print(f"{n} reaching tasks on the Panda, {steps} steps of {dt} s, {iterations} LM "
-          f"iterations, float64, {results['device']}")
-    print(f"solved {results['solved']} / {n} (goal < 1 mm, speed < 0.01 rad/s, within torque "
-          f"and joint limits, checked by jaxdyn.rollout)")
+    print(f"{n} reaching tasks on the Panda, {steps} intervals of {dt} s (RK4, "
+          f"{args.substeps} steps each), {iterations} LM iterations per level, float64, "
+          f"{results['device']}")
+    print(f"solved {results['solved']} / {n} (replayed through jaxdyn.rollout, RK4 at dt/"
+          f"{REPLAY}: goal < 1 mm, speed < 0.01 rad/s, within torque, joint and speed limits)")
     print(f"cost (median over tasks) {results['cost_initial_median']:.3g} -> "
           f"{results['cost_final_median']:.4g}; effort {results['effort_median']:.4g}")
-    print(f"goal error median {results['goal_error_median_mm']:.3g} mm, max "
-          f"{results['goal_error_max_mm']:.3g} mm (RK4 at dt/10: median "
-          f"{results['rk4_goal_error_median_mm']:.3g} mm); max |tau|/tau_max "
-          f"{results['torque_ratio_max']:.3f}; rollout reproduces the q_k to "
-          f"{results['rollout_tracking_max']:.1e} rad")
-    print(f"time: {t_solve:.1f} s for {iterations} iterations of all tasks = "
-          f"{results['ms_per_task']:.1f} ms per task (compilation {t_compile:.1f} s apart)")
-    paths = plot(history, v, problem, args.out, dpi=50 if args.quick else 110) if args.plot else []
+    print(f"replayed goal error median {results['goal_error_median_mm']:.3g} mm, max "
+          f"{results['goal_error_max_mm']:.3g} mm (solved tasks: max "
+          f"{results['goal_error_solved_max_mm']:.3g} mm); max |tau|/tau_max "
+          f"{results['torque_ratio_max']:.3f}, max |qd|/qd_max "
+          f"{results['speed_ratio_max']:.3f}; the transcription's integrator reproduces the "
+          f"planned q_k to {results['rollout_tracking_max']:.1e} rad")
+    print(f"time: {t_solve:.1f} s for all tasks = {results['ms_per_task']:.1f} ms per task "
+          f"(compilation {t_compile:.1f} s apart)")
+    paths = plot(history, v, problem, args.out, dpi=80 if args.quick else 110) if args.plot else []
     for path in paths:
         print("wrote", path)
     return results, paths
@@ -329,6 +397,7 @@ def plot(history, v, problem, outdir, dpi, shown=4):
     ax.fill_between(it, pct[0], pct[2], alpha=0.3, label="10-90 % of tasks")
     ax.semilogy(it, pct[1], label="median")
     ax.set_xlabel("LM iteration")
+    ax.set_ylabel("cost")
     ax.set_title(f"cost of {history.shape[1]} tasks", fontsize=10)
     ax.legend(fontsize=8)
     t = problem.dt * np.arange(problem.T + 1)
@@ -339,11 +408,13 @@ def plot(history, v, problem, outdir, dpi, shown=4):
                          label=f"task {i}" if j == 0 else None)
             axes[2].step(t[:-1], v["taus"][i, :, j] / TAU_MAX[j], where="post",
                          color=colors[i % len(colors)], lw=1)
-    axes[1].set_title("joint trajectories (rad), 7 joints per task", fontsize=10)
+    axes[1].set_title("joint trajectories, RK4 replay (7 joints per task)", fontsize=10)
+    axes[1].set_ylabel("q (rad)")
     axes[1].legend(fontsize=8)
     axes[2].axhline(1.0, color="k", ls=":")
     axes[2].axhline(-1.0, color="k", ls=":")
     axes[2].set_title("torques / torque limit", fontsize=10)
+    axes[2].set_ylabel("tau / tau_max")
     for ax in axes[1:]:
         ax.set_xlabel("time (s)")
     fig.tight_layout()

@@ -53,18 +53,19 @@ def test_sysid(tmp_path):
 
 
 def test_trajopt(tmp_path):
-    """Quick mode (8 reaching tasks, 20 steps of 50 ms): every task solved (checked by
-    replaying the torques through jaxdyn.rollout inside the example), within the limits."""
+    """Quick mode (8 reaching tasks, 20 intervals of 50 ms, multiple shooting with RK4): every
+    task solved in continuous time, i.e. its torques replayed through jaxdyn.rollout with RK4
+    at dt / 10 end within 1 mm of the goal, within the torque, joint and speed limits."""
     pytest.importorskip("matplotlib")
     r, paths = _load("trajopt").main(["--quick", "--out", str(tmp_path)])
     for path in paths:
         assert os.path.getsize(path) > 1000, path
     assert r["solved"] == r["tasks"] == 8
     assert r["cost_final_median"] < 1e-3 * r["cost_initial_median"]
-    assert r["goal_error_max_mm"] < 1.0
-    assert r["torque_ratio_max"] <= 1.0
+    assert r["goal_error_max_mm"] < 1.0  # the RK4 replay at dt / 10
+    assert r["torque_ratio_max"] <= 1.0 and r["speed_ratio_max"] <= 1.0
     assert r["limit_violation_max"] <= 0.0
-    assert r["rollout_tracking_max"] < 1e-9  # euler_torques and rollout are inverses
+    assert r["rollout_tracking_max"] < 1e-4  # the defects closed: rollout passes the q_k
 
 
 def test_learn_dynamics(tmp_path):
