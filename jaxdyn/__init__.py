@@ -4,9 +4,19 @@ Every kernel takes a ``Model`` and the arrays of ONE configuration, is ``jit``-,
 ``grad``-able, and never mutates anything. Conventions are stated in ``jaxdyn.spatial``.
 """
 
-from . import coupling, parallel, robots, spatial
+from . import centroidal, coupling, parallel, robots, spatial
 from .batching import chunked, map_batched
 from .builder import ModelBuilder, ModelError
+from .centroidal import (
+    center_of_mass,
+    center_of_mass_velocity,
+    centroidal_inertia,
+    centroidal_momentum,
+    centroidal_momentum_matrix,
+    centroidal_momentum_rate_bias,
+    com_jacobian,
+    total_mass,
+)
 from .checks import checked
 from .coriolis import coriolis_matrix
 from .coriolis import mass_matrix_time_derivative
@@ -67,6 +77,15 @@ from .model import Model
 __version__ = "0.1.0"
 
 __all__ = [
+    "center_of_mass",
+    "center_of_mass_velocity",
+    "centroidal",
+    "centroidal_inertia",
+    "centroidal_momentum",
+    "centroidal_momentum_matrix",
+    "centroidal_momentum_rate_bias",
+    "com_jacobian",
+    "total_mass",
     "Model",
     "ModelBuilder",
     "ModelError",
