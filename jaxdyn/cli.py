@@ -378,7 +378,7 @@ def _load_model(path: str, floating_base: bool = False, ignore_mimic: bool = Fal
                        ) from None
     except Exception as e:  # the loaders raise ModelError / ValueError naming the problem
         msg = "; ".join(line.strip() for line in str(e).splitlines() if line.strip())
-        msg = (msg or type(e).__name__).replace("pass ignore_mimic=True", "pass --ignore-mimic")
+        msg = (msg or type(e).__name__).replace("ignore_mimic=True", "--ignore-mimic")
         raise CliError(msg if path in msg else f"cannot load {path}: {msg}") from None
 
 

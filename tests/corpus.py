@@ -30,7 +30,7 @@ from jaxdyn.io.urdf import load_urdf  # noqa: E402
 QUANTITIES = ("inverse_dynamics", "mass_matrix", "forward_dynamics")
 NSTATES = 8
 
-_MIMIC_ERROR = "mimic joints are not supported"
+_MIMIC_ERROR = "pass couple_mimic=True to couple them"
 _MIMIC = [({}, _MIMIC_ERROR), ({"ignore_mimic": True}, None)]
 _NOT_PSD = [({}, "inertia is not positive semi-definite"), ({"invalid_inertia": "warn"}, None)]
 _NO_JOINT = [({}, "the model has no moving joint")]
