@@ -1,4 +1,4 @@
-"""Small matrix products as fused column sums (``spatial.PRODUCTS = "columns"``) against
+"""Small matrix products as fused column sums (``model.with_compute(products="columns")``) against
 XLA dots (``"dot"``), on the same kernels and states (benchmarks/NOTES.md).
 
     python -m benchmarks.products --robots panda,talos --batch 4096
@@ -12,8 +12,6 @@ import json
 import jax
 import jax.numpy as jnp
 import numpy as np
-
-from jaxdyn import spatial
 
 from .run import device_name, jaxdyn_kernel, load_robot, random_states, time_jax
 
@@ -33,17 +31,14 @@ def main(argv=None):
         model = load_robot(robot).astype(np.float32)
         states = [jnp.asarray(x, jnp.float32) for x in random_states(model, args.batch)]
         for kernel in args.kernels:
-            for products in ("columns", "dot"):
-                spatial.PRODUCTS = products
-                jax.clear_caches()  # the choice is read at trace time
-                fn = jax.vmap(jaxdyn_kernel(model, kernel))
+            for products in ("columns", "dot"):  # a static option of the model
+                fn = jax.vmap(jaxdyn_kernel(model.with_compute(products=products), kernel))
                 c, r = time_jax(fn, states, args.repeats)
                 rows.append(dict(device=device_name(), robot=robot, kernel=kernel,
                                  products=products, batch=args.batch, compile_s=c, run_s=r,
                                  per_state_us=1e6 * r / args.batch))
                 print(f"{robot:7s} {kernel:18s} {products:8s} compile {c:6.2f} s "
                       f"{1e6 * r / args.batch:10.4f} us/state", flush=True)
-    spatial.PRODUCTS = None
     if args.out:
         with open(args.out, "w") as f:
             json.dump({"rows": rows}, f, indent=1)

@@ -51,15 +51,12 @@ def main(argv=None):
     args = p.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     rows = []
-    old = tree.DEFAULT_STRATEGY  # None: per backend
-    try:
+    if True:  # each strategy is a static option of the model (jaxdyn.compute)
         for robot in args.robots:
             model = load_robot(robot)
             states = random_states(model, args.batch)
             for strategy in args.strategies:
-                tree.DEFAULT_STRATEGY = strategy
-                jax.clear_caches()
-                m32 = model.astype(args.dtype)
+                m32 = model.astype(args.dtype).with_compute(strategy=strategy)
                 q, qd, qdd = (jnp.asarray(x[0], args.dtype) for x in states[:3])
                 eqns = jaxpr_size(jax.make_jaxpr(jaxdyn.inverse_dynamics.__wrapped__)(
                     m32, q, qd, qdd).jaxpr)
@@ -75,8 +72,6 @@ def main(argv=None):
                     print(f"{robot:6s} {strategy:9s} {kernel:17s} compile {c:6.2f} s  "
                           f"{row['per_state_us']:8.3f} us/state  (ID jaxpr {eqns} eqns)",
                           flush=True)
-    finally:
-        tree.DEFAULT_STRATEGY = old
     if args.out:
         with open(args.out, "w") as f:
             json.dump(rows, f, indent=1)

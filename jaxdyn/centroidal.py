@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import spatial, tree
+from . import compute, spatial, tree
 from .checks import check_state
 from .dynamics import body_inertias, body_motion
 from .joints import motion_subspaces
@@ -82,12 +82,14 @@ def _body_index(model: Model, body: str | None):
 
 
 @jax.jit
+@compute.scoped
 def total_mass(model: Model):
     """The robot's mass () (the sum over its bodies)."""
     return jnp.sum(model.mass)
 
 
 @functools.partial(jax.jit, static_argnames=("body",))
+@compute.scoped
 def center_of_mass(model: Model, q, body: str | None = None):
     """Centre of mass (3,) in the world, of the robot or of the subtree of ``body``."""
     q = check_state(model, q=q)
@@ -98,6 +100,7 @@ def center_of_mass(model: Model, q, body: str | None = None):
 
 
 @functools.partial(jax.jit, static_argnames=("body",))
+@compute.scoped
 def com_jacobian(model: Model, q, body: str | None = None):
     """``J_c`` (3, nv): ``cdot = J_c qd``, of the robot or of the subtree of ``body``."""
     q = check_state(model, q=q)
@@ -121,6 +124,7 @@ def com_jacobian(model: Model, q, body: str | None = None):
 
 
 @functools.partial(jax.jit, static_argnames=("body",))
+@compute.scoped
 def center_of_mass_velocity(model: Model, q, qd, body: str | None = None):
     """``cdot`` (3,) in the world, of the robot or of the subtree of ``body``."""
     q, qd = check_state(model, q=q, qd=qd)
@@ -128,6 +132,7 @@ def center_of_mass_velocity(model: Model, q, qd, body: str | None = None):
 
 
 @jax.jit
+@compute.scoped
 def centroidal_momentum_matrix(model: Model, q):
     """``A_G`` (6, nv): ``h_G = A_G qd``, the momentum about the centre of mass, world axes,
     ``[angular; linear]`` (module notes)."""
@@ -140,6 +145,7 @@ def centroidal_momentum_matrix(model: Model, q):
 
 
 @jax.jit
+@compute.scoped
 def centroidal_momentum(model: Model, q, qd):
     """``h_G`` (6,): angular momentum about the centre of mass and linear momentum, world
     axes."""
@@ -148,6 +154,7 @@ def centroidal_momentum(model: Model, q, qd):
 
 
 @jax.jit
+@compute.scoped
 def centroidal_momentum_rate_bias(model: Model, q, qd):
     """``dA_G/dt qd`` (6,): ``d h_G / dt = A_G qdd + dA_G/dt qd``."""
     q, qd = check_state(model, q=q, qd=qd)
@@ -163,6 +170,7 @@ def centroidal_momentum_rate_bias(model: Model, q, qd):
 
 
 @jax.jit
+@compute.scoped
 def centroidal_inertia(model: Model, q):
     """``I_G`` (6, 6): the composite inertia of the whole robot about its centre of mass,
     world axes, ``[[I_c, 0], [0, m 1]]``."""
@@ -208,6 +216,7 @@ def _rotate(model, q, x, angular, inverse=False):
 
 
 @functools.partial(jax.jit, static_argnames=("angular",))
+@compute.scoped
 def to_mixed_velocity(model: Model, q, qd, angular: str = "world"):
     """``qd`` with every free joint's body twist replaced by (angular velocity in ``angular``
     axes, linear velocity of the body origin in world axes)."""
@@ -217,6 +226,7 @@ def to_mixed_velocity(model: Model, q, qd, angular: str = "world"):
 
 
 @functools.partial(jax.jit, static_argnames=("angular",))
+@compute.scoped
 def from_mixed_velocity(model: Model, q, qd_mixed, angular: str = "world"):
     """Inverse of ``to_mixed_velocity``."""
     _check_angular(angular)
@@ -225,6 +235,7 @@ def from_mixed_velocity(model: Model, q, qd_mixed, angular: str = "world"):
 
 
 @functools.partial(jax.jit, static_argnames=("angular",))
+@compute.scoped
 def to_mixed_acceleration(model: Model, q, qd, qdd, angular: str = "world"):
     """The time derivative of ``to_mixed_velocity``: free joints' linear part ``R (vdot +
     w x v)``, angular ``R wdot`` (world axes; ``w x w = 0``) or ``wdot`` (body axes)."""
@@ -237,6 +248,7 @@ def to_mixed_acceleration(model: Model, q, qd, qdd, angular: str = "world"):
 
 
 @functools.partial(jax.jit, static_argnames=("angular",))
+@compute.scoped
 def from_mixed_acceleration(model: Model, q, qd, qdd_mixed, angular: str = "world"):
     """Inverse of ``to_mixed_acceleration`` at ``(q, qd)`` (``qd`` jaxdyn's velocity)."""
     _check_angular(angular)
@@ -249,6 +261,7 @@ def from_mixed_acceleration(model: Model, q, qd, qdd_mixed, angular: str = "worl
 
 
 @functools.partial(jax.jit, static_argnames=("angular",))
+@compute.scoped
 def to_mixed_force(model: Model, q, tau, angular: str = "world"):
     """Generalised forces dual to ``to_mixed_velocity`` (``tau_mixed . qd_mixed == tau .
     qd``): a free joint's [torque; force] in the same axes as its mixed velocity."""
@@ -258,6 +271,7 @@ def to_mixed_force(model: Model, q, tau, angular: str = "world"):
 
 
 @functools.partial(jax.jit, static_argnames=("angular",))
+@compute.scoped
 def from_mixed_force(model: Model, q, tau_mixed, angular: str = "world"):
     """Inverse of ``to_mixed_force``."""
     _check_angular(angular)

@@ -26,7 +26,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from . import spatial, tree
+from . import compute, spatial, tree
 from .checks import check_state
 from .dynamics import body_inertias
 from .joints import motion_subspaces
@@ -62,6 +62,7 @@ def _coriolis_operator(I, v):
 
 
 @jax.jit
+@compute.scoped
 def coriolis_matrix(model: Model, q, qd):
     """Coriolis and centripetal matrix ``C(q, qd)`` (nv, nv): ``C qd = c(q, qd)`` (the
     ``coriolis_forces``) and ``Mdot - 2 C`` is skew-symmetric (module notes for the
@@ -111,6 +112,7 @@ def coriolis_matrix(model: Model, q, qd):
 
 
 @jax.jit
+@compute.scoped
 def mass_matrix_time_derivative(model: Model, q, qd):
     """``d/dt M(q)`` (nv, nv) along the velocity ``qd``: ``C + C^T``."""
     C = coriolis_matrix(model, q, qd)

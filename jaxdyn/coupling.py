@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
 
-from . import dynamics, jacobians, joints
+from . import compute, dynamics, jacobians, joints
 from .model import CONTINUOUS, PRISMATIC, REVOLUTE, Model, ModelError
 
 _ONE_DOF = (REVOLUTE, CONTINUOUS, PRISMATIC)
@@ -190,6 +190,7 @@ def _check(cm: Coupled, **arrays):
 
 
 @jax.jit
+@compute.scoped
 def inverse_dynamics(cm: Coupled, q, qd, qdd, f_ext=None):
     """``tau`` (cm.nv,) in the independent coordinates: ``G^T ID(q_full, G qd, G qdd)``."""
     _check(cm, q=q, qd=qd, qdd=qdd)
@@ -199,6 +200,7 @@ def inverse_dynamics(cm: Coupled, q, qd, qdd, f_ext=None):
 
 
 @jax.jit
+@compute.scoped
 def mass_matrix(cm: Coupled, q):
     """``M`` (cm.nv, cm.nv) = ``G^T M_full G``."""
     _check(cm, q=q)
@@ -208,6 +210,7 @@ def mass_matrix(cm: Coupled, q):
 
 
 @jax.jit
+@compute.scoped
 def bias_forces(cm: Coupled, q, qd, f_ext=None):
     """``h`` (cm.nv,) = ``G^T h_full(q_full, G qd)``."""
     _check(cm, q=q, qd=qd)
@@ -216,6 +219,7 @@ def bias_forces(cm: Coupled, q, qd, f_ext=None):
 
 
 @jax.jit
+@compute.scoped
 def gravity_forces(cm: Coupled, q):
     """``g`` (cm.nv,) = ``G^T g_full(q_full)``."""
     _check(cm, q=q)
@@ -224,6 +228,7 @@ def gravity_forces(cm: Coupled, q):
 
 
 @jax.jit
+@compute.scoped
 def forward_dynamics(cm: Coupled, q, qd, tau, f_ext=None):
     """``qdd`` (cm.nv,) = ``M^-1 (tau - h)`` by a Cholesky solve of the coupled ``M``."""
     _check(cm, q=q, qd=qd, tau=tau)
@@ -232,6 +237,7 @@ def forward_dynamics(cm: Coupled, q, qd, tau, f_ext=None):
 
 
 @functools.partial(jax.jit, static_argnames=("target", "reference"))
+@compute.scoped
 def frame_jacobian(cm: Coupled, q, target: str, offset=None,
                    reference: str = "local_world_aligned"):
     """``J`` (6, cm.nv) = ``J_full G`` (``jaxdyn.frame_jacobian``'s conventions)."""

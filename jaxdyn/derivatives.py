@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 
-from . import kernels
+from . import compute, kernels
 from .checks import check_external_forces, check_state
 from .dynamics import _rnea, forward_dynamics, free_armature_forces, mass_matrix
 from .joints import integrate_configuration
@@ -53,6 +53,7 @@ def _rnea_partials_autodiff(model: Model, q, qd, qdd, f_ext):
 
 
 @jax.jit
+@compute.scoped
 def inverse_dynamics_derivatives(model: Model, q, qd, qdd, f_ext=None):
     """Partial derivatives of ``tau = inverse_dynamics(model, q, qd, qdd, f_ext)``.
 
@@ -68,6 +69,7 @@ def inverse_dynamics_derivatives(model: Model, q, qd, qdd, f_ext=None):
 
 
 @jax.jit
+@compute.scoped
 def forward_dynamics_derivatives(model: Model, q, qd, tau, f_ext=None):
     """Partial derivatives of ``qdd = forward_dynamics(model, q, qd, tau, f_ext)``.
 

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
 
-from . import kernels, spatial, tree
+from . import compute, kernels, spatial, tree
 from .checks import check_external_forces, check_state
 from .joints import motion_subspaces
 from .kinematics import (
@@ -120,6 +120,7 @@ def _rnea_general(model: Model, q, qd, qdd, f_ext=None, gravity=None):
 
 
 @jax.jit
+@compute.scoped
 def inverse_dynamics(model: Model, q, qd, qdd, f_ext=None):
     """Joint forces that produce ``qdd``: ``tau = M(q) qdd + h(q, qd) - J^T f_ext`` (RNEA).
 
@@ -136,6 +137,7 @@ def inverse_dynamics(model: Model, q, qd, qdd, f_ext=None):
 
 
 @jax.jit
+@compute.scoped
 def bias_forces(model: Model, q, qd, f_ext=None):
     """``h(q, qd) = c(q, qd) + g(q)`` (nv,) (minus ``J^T f_ext`` if given): MuJoCo's
     ``qfrc_bias``."""
@@ -144,6 +146,7 @@ def bias_forces(model: Model, q, qd, f_ext=None):
 
 
 @jax.jit
+@compute.scoped
 def gravity_forces(model: Model, q):
     """``g(q)`` (nv,): the joint forces that hold the robot still against gravity."""
     q = check_state(model, q=q)
@@ -152,6 +155,7 @@ def gravity_forces(model: Model, q):
 
 
 @jax.jit
+@compute.scoped
 def coriolis_forces(model: Model, q, qd):
     """``c(q, qd)`` (nv,): Coriolis and centripetal forces, quadratic in ``qd``."""
     q, qd = check_state(model, q=q, qd=qd)
@@ -159,6 +163,7 @@ def coriolis_forces(model: Model, q, qd):
 
 
 @jax.jit
+@compute.scoped
 def joint_damping_forces(model: Model, qd):
     """Passive viscous joint forces ``-damping * qd`` (nv,) (MuJoCo's ``qfrc_passive``
     without springs)."""
@@ -167,6 +172,7 @@ def joint_damping_forces(model: Model, qd):
 
 
 @jax.jit
+@compute.scoped
 def mass_matrix(model: Model, q):
     """Joint-space mass matrix ``M(q)`` (nv, nv), symmetric positive definite, armature on
     the diagonal.
@@ -211,6 +217,7 @@ def _mass_matrix_general(model: Model, q):
 
 
 @jax.jit
+@compute.scoped
 def forward_dynamics(model: Model, q, qd, tau, f_ext=None):
     """Joint accelerations ``qdd = M^-1 (tau + J^T f_ext - h)`` by the articulated-body
     algorithm (ABA), O(nbodies).
@@ -316,6 +323,7 @@ def _inverse_spd(D):
 
 
 @jax.jit
+@compute.scoped
 def forward_dynamics_cholesky(model: Model, q, qd, tau, f_ext=None):
     """``qdd`` (nv,) by forming ``M`` (CRBA) and ``h`` (RNEA) and a Cholesky solve, O(n^3).
 

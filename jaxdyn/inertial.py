@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import compute
 from .model import Model
 
 PARAMETER_NAMES = ("m", "mcx", "mcy", "mcz", "Ixx", "Iyy", "Izz", "Ixy", "Ixz", "Iyz")
@@ -59,6 +60,7 @@ def body_from_parameters(pi):
 
 
 @jax.jit
+@compute.scoped
 def inertial_parameters(model: Model):
     """``pi`` of every body (nbodies, 10) (module notes)."""
     return jax.vmap(body_parameters)(model.mass, model.com, model.inertia)

@@ -46,7 +46,7 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 
-from . import spatial
+from . import compute, spatial
 from .checks import _check_vector, check_state
 from .dynamics import forward_dynamics, inverse_dynamics, mass_matrix
 from .joints import difference_configuration, integrate_configuration
@@ -182,6 +182,7 @@ _STEPPERS = {SEMI_IMPLICIT_EULER: _semi_implicit_euler,
 
 
 @functools.partial(jax.jit, static_argnames=("method",))
+@compute.scoped
 def step(model: Model, q, qd, tau, dt, method: str = SEMI_IMPLICIT_EULER, f_ext=None):
     """One time step of the equations of motion under the joint forces ``tau``.
 
@@ -199,6 +200,7 @@ def step(model: Model, q, qd, tau, dt, method: str = SEMI_IMPLICIT_EULER, f_ext=
 
 
 @functools.partial(jax.jit, static_argnames=("method", "remat"))
+@compute.scoped
 def rollout(model: Model, q0, qd0, taus, dt, method: str = SEMI_IMPLICIT_EULER, f_ext=None,
             remat: bool = False):
     """Simulate ``T`` steps from ``(q0, qd0)`` under the torque sequence ``taus`` (a
@@ -244,6 +246,7 @@ def rollout(model: Model, q0, qd0, taus, dt, method: str = SEMI_IMPLICIT_EULER, 
 
 
 @jax.jit
+@compute.scoped
 def trajectory_inverse_dynamics(model: Model, q, qd, qdd, f_ext=None):
     """``inverse_dynamics`` at every sample of a trajectory (a ``vmap`` over time).
 
@@ -258,6 +261,7 @@ def trajectory_inverse_dynamics(model: Model, q, qd, qdd, f_ext=None):
 
 
 @functools.partial(jax.jit, static_argnames=("method",))
+@compute.scoped
 def euler_torques(model: Model, q, qd0, dt, method: str = SEMI_IMPLICIT_EULER):
     """The torques under which ``rollout(model, q[0], qd0, taus, dt, method)`` (semi-implicit
     Euler) passes exactly through the configurations ``q[1:]``: the discrete inverse dynamics

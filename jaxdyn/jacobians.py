@@ -22,7 +22,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from . import spatial, tree
+from . import compute, spatial, tree
 from .checks import check_state
 from .dynamics import body_motion
 from .joints import motion_subspaces
@@ -77,6 +77,7 @@ def _express(V_local, R_wt, X_wt, reference):
 
 
 @functools.partial(jax.jit, static_argnames=("target", "reference"))
+@compute.scoped
 def frame_jacobian(model: Model, q, target: str, offset=None,
                    reference: str = "local_world_aligned"):
     """Jacobian ``J`` (6, nv) of ``target`` (module notes): ``V = J qd``, ``[angular;
@@ -101,6 +102,7 @@ def frame_jacobian(model: Model, q, target: str, offset=None,
 
 
 @functools.partial(jax.jit, static_argnames=("target",))
+@compute.scoped
 def point_jacobian(model: Model, q, target: str, offset=None):
     """Jacobian (3, nv) of the world velocity of the target point: ``pdot = J qd``."""
     return frame_jacobian(model, q, target, offset, "local_world_aligned")[3:]
@@ -120,6 +122,7 @@ def _target_motion(model, q, qd, qdd, target, offset):
 
 
 @functools.partial(jax.jit, static_argnames=("target", "reference"))
+@compute.scoped
 def frame_velocity(model: Model, q, qd, target: str, offset=None,
                    reference: str = "local_world_aligned"):
     """Twist ``J qd`` (6,) of ``target`` in ``reference``."""
@@ -129,6 +132,7 @@ def frame_velocity(model: Model, q, qd, target: str, offset=None,
 
 
 @functools.partial(jax.jit, static_argnames=("target", "reference"))
+@compute.scoped
 def frame_acceleration(model: Model, q, qd, qdd, target: str, offset=None,
                        reference: str = "local_world_aligned"):
     """``d/dt frame_velocity`` (6,) of ``target`` in ``reference`` (``J qdd + Jdot qd``).
@@ -147,6 +151,7 @@ def frame_acceleration(model: Model, q, qd, qdd, target: str, offset=None,
 
 
 @functools.partial(jax.jit, static_argnames=("target", "reference"))
+@compute.scoped
 def jacobian_dot_times_qd(model: Model, q, qd, target: str, offset=None,
                           reference: str = "local_world_aligned"):
     """``Jdot qd`` (6,): the target's acceleration at ``qdd = 0``."""

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import spatial
+from . import compute, spatial
 from .model import BALL, CONTINUOUS, FREE, JOINT_DIMS, PRISMATIC, REVOLUTE, Model
 
 
@@ -165,6 +165,7 @@ def random_configuration(model: Model, key, position_range: float = 1.0):
 
 
 @jax.jit
+@compute.scoped
 def integrate_configuration(model: Model, q, qd, dt):
     """``q`` moved by the velocity ``qd`` for a time ``dt``, keeping quaternions unit.
 
@@ -196,6 +197,7 @@ def integrate_configuration(model: Model, q, qd, dt):
 
 
 @jax.jit
+@compute.scoped
 def difference_configuration(model: Model, q0, q1, dt):
     """The velocity that ``integrate_configuration`` turns ``q0`` into ``q1`` with in ``dt``:
     ``integrate_configuration(model, q0, difference_configuration(model, q0, q1, dt), dt) ==

@@ -7,7 +7,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from . import spatial, tree
+from . import compute, spatial, tree
 from .checks import check_state
 from .joints import JointLayout, joint_transforms
 from .model import Model
@@ -44,6 +44,7 @@ def world_transforms(model: Model, Xup):
 
 
 @jax.jit
+@compute.scoped
 def forward_kinematics(model: Model, q):
     """Pose of every body in the world frame.
 
@@ -58,6 +59,7 @@ def forward_kinematics(model: Model, q):
 
 
 @jax.jit
+@compute.scoped
 def frame_poses(model: Model, q):
     """Pose of every named frame (``model.frame_names``) in the world frame.
 
@@ -79,6 +81,7 @@ def joint_twists(model: Model, S, qd):
 
 
 @jax.jit
+@compute.scoped
 def body_velocities(model: Model, q, qd):
     """Twist of every body in its own frame, [angular; linear], shape (nbodies, 6)."""
     from .joints import motion_subspaces

@@ -23,7 +23,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from . import spatial
+from . import compute, spatial
 from .checks import check_state
 from .dynamics import body_inertias, mass_matrix
 from .kinematics import body_velocities, forward_kinematics
@@ -31,6 +31,7 @@ from .model import BALL, FREE, Model
 
 
 @jax.jit
+@compute.scoped
 def kinetic_energy(model: Model, q, qd):
     """``K = 1/2 sum_i V_i^T I_i V_i + 1/2 sum_j armature_j qd_j^2`` () from the body twists."""
     q, qd = check_state(model, q=q, qd=qd)
@@ -41,6 +42,7 @@ def kinetic_energy(model: Model, q, qd):
 
 
 @jax.jit
+@compute.scoped
 def potential_energy(model: Model, q):
     """``P = -sum_i m_i g . c_i`` () with ``c_i`` the centres of mass in the world frame."""
     q = check_state(model, q=q)
@@ -50,6 +52,7 @@ def potential_energy(model: Model, q):
 
 
 @jax.jit
+@compute.scoped
 def lagrangian(model: Model, q, qd):
     """``L = K - P`` ()."""
     return kinetic_energy(model, q, qd) - potential_energy(model, q)
@@ -114,6 +117,7 @@ def _chart_lagrangian(model: Model, q0):
 
 
 @jax.jit
+@compute.scoped
 def euler_lagrange_torques(model: Model, q, qd, qdd):
     """``tau = d/dt dL/d qd - dL/d q`` (nv,) by autodiff of the Lagrangian in the local chart:
     an independent, slow reference for ``inverse_dynamics`` (armature included, no ``f_ext``).
@@ -130,6 +134,7 @@ def euler_lagrange_torques(model: Model, q, qd, qdd):
 
 
 @jax.jit
+@compute.scoped
 def christoffel_symbols(model: Model, q):
     """Christoffel symbols of the first kind (nv, nv, nv) of the mass matrix:
     ``Gamma[i, j, k] = 1/2 (dM_ij/dq_k + dM_ik/dq_j - dM_jk/dq_i)`` (the reference text's

@@ -96,6 +96,8 @@ class Model:
     gravity: jax.Array
     frame_rotation: jax.Array
     frame_translation: jax.Array
+    #: ``(products, strategy)``: how the general kernels are written (``jaxdyn.compute``).
+    compute: tuple[str, str] = _static(default=("auto", "auto"))
 
     # ---- topology (derived from static fields; cheap, hashable) -----------------------------
 
@@ -203,6 +205,15 @@ class Model:
                     where = f" at {axis} {names[i]!r}"
             raise ModelError(f"Model.{name} holds a {what}{where}: {a[tuple(index)]}")
 
+    def with_compute(self, products: str | None = None, strategy: str | None = None) -> Model:
+        """A copy with other compute options (``jaxdyn.compute``): ``products`` ``"auto"``,
+        ``"columns"`` or ``"dot"``; ``strategy`` ``"auto"``, ``"scan"``, ``"levels"`` or
+        ``"unrolled"``. Same numbers; another compiled program."""
+        from .compute import check
+
+        new = check(products or self.compute[0], strategy or self.compute[1])
+        return dataclasses.replace(self, compute=new)
+
     def astype(self, dtype) -> Model:
         """A copy with every floating-point data field cast to ``dtype``.
 
@@ -262,5 +273,6 @@ jax.tree_util.register_dataclass(
         "joint_names_by_body",
         "frame_names",
         "frame_bodies",
+        "compute",
     ],
 )

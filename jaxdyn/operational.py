@@ -9,12 +9,14 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 
+from . import compute
 from .dynamics import mass_matrix
 from .jacobians import frame_jacobian
 from .model import Model
 
 
 @functools.partial(jax.jit, static_argnames=("target", "reference", "rows"))
+@compute.scoped
 def end_effector_mass_matrix(model: Model, q, target: str, offset=None,
                              reference: str = "local_world_aligned", rows=None,
                              damping=0.0):

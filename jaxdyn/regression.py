@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import spatial, tree
+from . import compute, spatial, tree
 from .checks import check_state
 from .dynamics import body_motion
 from .inertial import _sym
@@ -57,6 +57,7 @@ def _body_regressor(a, v):
 
 
 @jax.jit
+@compute.scoped
 def regressor(model: Model, q, qd, qdd):
     """``Y`` (nv, 10 nbodies + 3 nv) (module notes); columns: body 0's 10 parameters, body
     1's, ..., then armature, viscous damping and Coulomb friction per dof."""

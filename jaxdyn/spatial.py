@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from .compute import products  # noqa: F401 (the choice in force)
+
 # --------------------------------------------------------------------------------------------
 # SO(3)
 
@@ -37,21 +39,8 @@ _PREV = (2, 0, 1)
 # the dot is faster. Every kernel's per-body products go through these two functions.
 
 
-#: ``"columns"`` or ``"dot"`` (jnp.matmul/einsum), read at trace time; ``None``: the
-#: backend's choice in ``BACKEND_PRODUCTS``, measured by ``benchmarks/products.py``
-#: (benchmarks/NOTES.md): columns on the CPU (batched 6x6 X^T I X 23x faster than XLA's dot),
-#: dot on GPUs (H100: Talos FD 0.090 against 0.119 µs/state with columns, B = 2^20).
-PRODUCTS = None
-BACKEND_PRODUCTS = {"cpu": "columns"}
-
-
-def products() -> str:
-    """How small products are written now: ``PRODUCTS`` if set, else the backend's."""
-    if PRODUCTS is not None:
-        return PRODUCTS
-    import jax
-
-    return BACKEND_PRODUCTS.get(jax.default_backend(), "dot")
+# ``products()`` is the choice in force: the traced kernel's model's ``compute`` option
+# (``jaxdyn.compute``: columns on the CPU, dots on GPUs by default).
 
 
 def matvec(A, x):

@@ -32,22 +32,16 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from . import compute
 from .model import Model
 
 STRATEGIES = ("scan", "unrolled", "levels")
-#: ``None``: chosen per backend by ``default_strategy``; set a name to force one.
-DEFAULT_STRATEGY = None
-#: Measured (benchmarks/NOTES.md): on the CPU scan compiles in time independent of the body
-#: count and runs within 2x of the others; on a GPU (H200, B = 2^20) levels runs ID and FD
-#: 1.2-1.5x faster than scan (Talos FD 0.076 vs 0.115 µs/state) for a compile under 4 s.
-BACKEND_STRATEGY = {"cpu": "scan", "gpu": "levels", "cuda": "levels", "rocm": "levels"}
 
 
 def default_strategy() -> str:
-    """The strategy kernels use: ``DEFAULT_STRATEGY`` if set, else the backend's."""
-    if DEFAULT_STRATEGY is not None:
-        return DEFAULT_STRATEGY
-    return BACKEND_STRATEGY.get(jax.default_backend(), "scan")
+    """The strategy in force: the traced kernel's model's ``compute`` option
+    (``jaxdyn.compute``: scan on the CPU, levels on GPUs by default)."""
+    return compute.strategy()
 
 tree_map = jax.tree_util.tree_map
 

@@ -16,13 +16,13 @@ import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
-import jaxdyn  # noqa: E402
+# The suite is compile-bound, and the CPU's column-sum products (jaxdyn.compute) compile ~1.5x
+# slower than XLA dots. Tests therefore trace with dots (JAXDYN_PRODUCTS, read when jaxdyn is
+# imported); test_products.py checks that every kernel gives the same numbers with columns
+# (JAXDYN_TEST_PRODUCTS=columns runs the whole suite with them).
+os.environ["JAXDYN_PRODUCTS"] = os.environ.get("JAXDYN_TEST_PRODUCTS", "dot")
 
-# The suite is compile-bound, and the CPU's column-sum products (spatial.BACKEND_PRODUCTS)
-# compile ~1.5x slower than XLA dots. Tests therefore trace with dots; test_products.py checks
-# that every kernel gives the same numbers with columns (JAXDYN_TEST_PRODUCTS=columns runs
-# the whole suite with them).
-jaxdyn.spatial.PRODUCTS = os.environ.get("JAXDYN_TEST_PRODUCTS", "dot")
+
 
 # XLA's CPU JIT gives each compiled kernel memory mappings of its own: the VJP of every kernel
 # (test_gradients.py) holds about 3,500, and a worker that kept every module's executables

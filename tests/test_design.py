@@ -10,7 +10,7 @@ import pytest
 from models import get, random_state
 
 import jaxdyn
-from jaxdyn import dynamics, tree
+from jaxdyn import compute, dynamics
 
 
 def _n_eqns(jaxpr) -> int:
@@ -43,12 +43,8 @@ def _id_size(model, fn=None) -> int:
 
 def _general_unrolled(model, q, qd, qdd):
     """The general (ball-joint capable) RNEA walked by a Python loop over bodies."""
-    old = tree.DEFAULT_STRATEGY
-    tree.DEFAULT_STRATEGY = "unrolled"
-    try:
-        return dynamics._rnea_general(model, q, qd, qdd)
-    finally:
-        tree.DEFAULT_STRATEGY = old
+    return compute.scoped(dynamics._rnea_general)(model.with_compute(strategy="unrolled"), q,
+                                                  qd, qdd)
 
 
 @pytest.mark.parametrize("shape", ["chain", "star"])

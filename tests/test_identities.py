@@ -144,28 +144,23 @@ def test_integrate_configuration_quaternions_and_consistency():
 
 
 def test_tree_strategies_agree():
-    """Every way of walking the tree gives the same numbers. Kernels are jitted and the
-    strategy is read at trace time, so caches are cleared between strategies, and the jaxpr
-    shows that the strategy really changed (a scan or not)."""
+    """Every way of walking the tree gives the same numbers. The strategy is a static option
+    of the model (jaxdyn.compute), so each is its own compiled program, and the jaxpr shows
+    that the strategy really changed (a scan or not)."""
     from jaxdyn import tree
 
     model = get("mixed_tree", np.float64)
     q, qd, qdd, tau = random_state(model, 3)
     results = {}
-    old = tree.DEFAULT_STRATEGY
-    try:
-        for strategy in tree.STRATEGIES:
-            tree.DEFAULT_STRATEGY = strategy
-            jax.clear_caches()
-            jaxpr = str(jax.make_jaxpr(jaxdyn.inverse_dynamics.__wrapped__)(model, q, qd, qdd))
-            assert tree.default_strategy() == strategy
-            assert ("scan[" in jaxpr) == (strategy == "scan"), strategy
-            results[strategy] = [np.asarray(f) for f in (
-                jaxdyn.inverse_dynamics(model, q, qd, qdd), jaxdyn.mass_matrix(model, q),
-                jaxdyn.forward_dynamics(model, q, qd, tau))]
-    finally:
-        tree.DEFAULT_STRATEGY = old
-        jax.clear_caches()
+    for strategy in tree.STRATEGIES:
+        m = model.with_compute(strategy=strategy)
+        jaxpr = str(jax.make_jaxpr(jaxdyn.inverse_dynamics)(m, q, qd, qdd))
+        assert ("scan[" in jaxpr) == (strategy == "scan"), strategy
+        results[strategy] = [np.asarray(f) for f in (
+            jaxdyn.inverse_dynamics(m, q, qd, qdd), jaxdyn.mass_matrix(m, q),
+            jaxdyn.forward_dynamics(m, q, qd, tau))]
+    with pytest.raises(ValueError, match="unknown tree strategy 'sideways'"):
+        model.with_compute(strategy="sideways")
     for strategy in tree.STRATEGIES:
         for a, b in zip(results["scan"], results[strategy]):
             np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12, err_msg=strategy)

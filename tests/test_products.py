@@ -1,4 +1,4 @@
-"""The two ways of writing small products (spatial.PRODUCTS: "columns", the CPU default, and
+"""The two ways of writing small products (Model.compute products: "columns", the CPU default, and
 "dot", the GPU default and what the rest of the suite traces with) give the same numbers for
 every kernel."""
 
@@ -9,7 +9,6 @@ from conftest import assert_close
 from models import get, random_state
 
 import jaxdyn
-from jaxdyn import spatial
 
 
 def _everything(model, q, qd, qdd, tau):
@@ -37,15 +36,8 @@ def test_columns_equal_dots(name, dtype):
     model = jaxdyn.robots.panda(dtype) if name == "panda" else get(name, dtype)
     state = [np.asarray(x, dtype) for x in random_state(model, 2)]
     results = {}
-    old = spatial.PRODUCTS
-    try:
-        for products in ("columns", "dot"):
-            spatial.PRODUCTS = products
-            jax.clear_caches()  # the choice is read at trace time
-            results[products] = jax.jit(_everything)(model, *state)
-    finally:
-        spatial.PRODUCTS = old
-        jax.clear_caches()
+    for products in ("columns", "dot"):  # a static option of the model: two programs
+        results[products] = jax.jit(_everything)(model.with_compute(products=products), *state)
     for key, value in results["columns"].items():
         assert_close(value, results["dot"][key], dtype,
                      rtol=1e-12 if dtype == np.float64 else 2e-6, what=key)

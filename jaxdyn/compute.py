@@ -1,0 +1,97 @@
+"""How the general kernels write their small products and walk the tree: a model's static
+compute options.
+
+Two choices change the compiled program but not the numbers (benchmarks/NOTES.md has the
+measurements):
+
+* ``products``: ``"columns"`` writes each small (3x3, 6x6) product as k fused multiply-adds
+  of columns, which XLA's CPU backend runs far faster than a batched dot of tiny matrices
+  (a batch of 6x6 ``X^T I X``: 23x); ``"dot"`` uses ``jnp.matmul``/``einsum``, faster on GPUs
+  (H100: Talos FD 0.090 against 0.119 µs/state) and quicker to compile.
+* ``strategy``: how ``jaxdyn.tree`` walks bodies: ``"scan"`` (compile time independent of the
+  body count; the CPU's choice), ``"levels"`` (one vmapped step per tree depth; 1.2-1.5x
+  faster ID and FD on a GPU), ``"unrolled"``.
+
+They are a model's static field ``Model.compute = (products, strategy)``, so a model with
+other options is another jit cache entry (a change recompiles; nothing global is mutated):
+``model.with_compute(products="dot")``. ``"auto"`` (the default) takes the backend's choice
+(``BACKEND_PRODUCTS``, ``BACKEND_STRATEGY``) from ``jax.default_backend()`` when the kernel
+is traced; pass the options explicitly to compute on another backend than the default one
+(e.g. CPU arrays on a GPU host). The batched chain kernels (``jaxdyn.kernels``, every model
+with 1-dof joints and free roots) have no such choice.
+
+The environment variable ``JAXDYN_PRODUCTS`` (``columns`` or ``dot``), read once when jaxdyn
+is imported, replaces the backend's products for ``"auto"`` in the whole process (the test
+suite uses it: dots compile faster).
+
+Every public kernel is wrapped by ``scoped``, which makes its model's options the ones in
+force while it is traced; ``products()`` and ``strategy()`` read them.
+"""
+
+from __future__ import annotations
+
+import contextvars
+import functools
+import inspect
+import os
+import types
+
+import jax
+
+PRODUCT_CHOICES = ("auto", "columns", "dot")
+STRATEGY_CHOICES = ("auto", "scan", "unrolled", "levels")
+#: The backends' choices for ``"auto"`` (read-only).
+BACKEND_PRODUCTS = types.MappingProxyType({"cpu": "columns"})
+BACKEND_STRATEGY = types.MappingProxyType({"cpu": "scan", "gpu": "levels", "cuda": "levels",
+                                           "rocm": "levels"})
+DEFAULT = ("auto", "auto")
+
+#: ``JAXDYN_PRODUCTS`` at import (``"auto"``: the backend's).
+ENV_PRODUCTS = os.environ.get("JAXDYN_PRODUCTS", "auto")
+if ENV_PRODUCTS not in PRODUCT_CHOICES:
+    raise ValueError(f"JAXDYN_PRODUCTS={ENV_PRODUCTS!r}; choose from {PRODUCT_CHOICES}")
+
+_IN_FORCE: contextvars.ContextVar[tuple[str, str]] = contextvars.ContextVar(
+    "jaxdyn_compute", default=DEFAULT)
+
+
+def check(products: str, strategy: str) -> tuple[str, str]:
+    """The validated ``(products, strategy)`` pair."""
+    if products not in PRODUCT_CHOICES:
+        raise ValueError(f"unknown products {products!r}; choose from {PRODUCT_CHOICES}")
+    if strategy not in STRATEGY_CHOICES:
+        raise ValueError(f"unknown tree strategy {strategy!r}; choose from {STRATEGY_CHOICES}")
+    return products, strategy
+
+
+def products() -> str:
+    """``"columns"`` or ``"dot"``: the products of the kernel being traced."""
+    choice = _IN_FORCE.get()[0]
+    if choice == "auto":
+        choice = ENV_PRODUCTS
+    return BACKEND_PRODUCTS.get(jax.default_backend(), "dot") if choice == "auto" else choice
+
+
+def strategy() -> str:
+    """``"scan"``, ``"levels"`` or ``"unrolled"``: the traversal of the kernel being traced."""
+    choice = _IN_FORCE.get()[1]
+    return BACKEND_STRATEGY.get(jax.default_backend(), "scan") if choice == "auto" else choice
+
+
+def scoped(fn):
+    """``fn`` (whose first argument is a ``Model``, or an object with a ``.model``) runs with
+    that model's compute options in force. Put it under ``jax.jit``, so that tracing sees it
+    and the options, static in the model, are part of the cache key."""
+    first = next(iter(inspect.signature(fn).parameters))
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        model = args[0] if args else kwargs[first]
+        options = getattr(getattr(model, "model", model), "compute", DEFAULT)
+        token = _IN_FORCE.set(options)
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            _IN_FORCE.reset(token)
+
+    return wrapper
