@@ -215,23 +215,27 @@ def _rotate(model, q, x, angular, inverse=False):
     return x
 
 
+def _convert(model, q, x, kind: str, angular: str, inverse: bool = False):
+    """Checked ``_rotate`` of a velocity or force (``kind``: ``"qd"`` or ``"tau"``): a free
+    joint's velocity and its dual force take the same rotation (orthogonal)."""
+    _check_angular(angular)
+    q, x = check_state(model, **{"q": q, kind: x})
+    return _rotate(model, q, x, angular, inverse)
+
+
 @functools.partial(jax.jit, static_argnames=("angular",))
 @compute.scoped
 def to_mixed_velocity(model: Model, q, qd, angular: str = "world"):
     """``qd`` with every free joint's body twist replaced by (angular velocity in ``angular``
     axes, linear velocity of the body origin in world axes)."""
-    _check_angular(angular)
-    q, qd = check_state(model, q=q, qd=qd)
-    return _rotate(model, q, qd, angular)
+    return _convert(model, q, qd, "qd", angular)
 
 
 @functools.partial(jax.jit, static_argnames=("angular",))
 @compute.scoped
 def from_mixed_velocity(model: Model, q, qd_mixed, angular: str = "world"):
     """Inverse of ``to_mixed_velocity``."""
-    _check_angular(angular)
-    q, qd_mixed = check_state(model, q=q, qd=qd_mixed)
-    return _rotate(model, q, qd_mixed, angular, inverse=True)
+    return _convert(model, q, qd_mixed, "qd", angular, inverse=True)
 
 
 @functools.partial(jax.jit, static_argnames=("angular",))
@@ -265,18 +269,14 @@ def from_mixed_acceleration(model: Model, q, qd, qdd_mixed, angular: str = "worl
 def to_mixed_force(model: Model, q, tau, angular: str = "world"):
     """Generalised forces dual to ``to_mixed_velocity`` (``tau_mixed . qd_mixed == tau .
     qd``): a free joint's [torque; force] in the same axes as its mixed velocity."""
-    _check_angular(angular)
-    q, tau = check_state(model, q=q, tau=tau)
-    return _rotate(model, q, tau, angular)
+    return _convert(model, q, tau, "tau", angular)
 
 
 @functools.partial(jax.jit, static_argnames=("angular",))
 @compute.scoped
 def from_mixed_force(model: Model, q, tau_mixed, angular: str = "world"):
     """Inverse of ``to_mixed_force``."""
-    _check_angular(angular)
-    q, tau_mixed = check_state(model, q=q, tau=tau_mixed)
-    return _rotate(model, q, tau_mixed, angular, inverse=True)
+    return _convert(model, q, tau_mixed, "tau", angular, inverse=True)
 
 
 __all__ = ["total_mass", "center_of_mass", "center_of_mass_velocity", "com_jacobian",
