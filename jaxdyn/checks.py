@@ -14,7 +14,7 @@ from jax.experimental import checkify
 from .model import BALL, FREE, Model
 
 
-def _check_vector(model: Model, name: str, x, size: int, what: str):
+def check_vector(model: Model, name: str, x, size: int, what: str):
     x = jnp.asarray(x)
     if x.ndim != 1 or x.shape[0] != size:
         batch_hint = ""
@@ -43,7 +43,7 @@ def check_state(model: Model, **arrays):
     out = []
     for name, x in arrays.items():
         size, what = sizes[name]
-        out.append(_check_vector(model, name, x, size, what))
+        out.append(check_vector(model, name, x, size, what))
     return tuple(out) if len(out) > 1 else out[0]
 
 

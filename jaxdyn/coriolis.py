@@ -31,11 +31,11 @@ from .checks import check_state
 from .dynamics import body_inertias
 from .joints import motion_subspaces
 from .kinematics import (
-    _propagate_velocities,
     joint_layout,
     joint_twists,
     motion_transforms,
     parent_transforms,
+    propagate_velocities,
     world_transforms,
 )
 from .model import FREE, Model
@@ -75,7 +75,7 @@ def coriolis_matrix(model: Model, q, qd):
     dtype = R.dtype
 
     S = motion_subspaces(model, layout).astype(dtype)
-    v_body = _propagate_velocities(model, motion_transforms(model, q), joint_twists(model, S, qd))
+    v_body = propagate_velocities(model, motion_transforms(model, q), joint_twists(model, S, qd))
     v = jax.vmap(spatial.motion_to_parent)(X_ref_body, v_body)  # (nbodies, 6), fixed frame
     I = jax.vmap(spatial.inertia_to_parent)(X_ref_body, body_inertias(model).astype(dtype))
     B = jax.vmap(_coriolis_operator)(I, v)

@@ -27,7 +27,7 @@ import jax.scipy.linalg as jsl
 
 from . import compute, kernels
 from .checks import check_external_forces, check_state
-from .dynamics import _rnea, forward_dynamics, free_armature_forces, mass_matrix
+from .dynamics import forward_dynamics, free_armature_forces, mass_matrix, rigid_body_forces
 from .joints import integrate_configuration
 from .model import Model
 
@@ -47,7 +47,7 @@ def _rnea_partials_autodiff(model: Model, q, qd, qdd, f_ext):
     """(d ID / d q (tangent), d ID / d qd), each (nv, nv), by one jacfwd over both."""
 
     def tau(dq, qd):
-        return _rnea(model, integrate_configuration(model, q, dq, 1.0), qd, qdd, f_ext)
+        return rigid_body_forces(model, integrate_configuration(model, q, dq, 1.0), qd, qdd, f_ext)
 
     return jax.jacfwd(tau, argnums=(0, 1))(jnp.zeros_like(qd), qd)
 

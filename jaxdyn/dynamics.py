@@ -35,11 +35,11 @@ from . import compute, kernels, spatial, tree
 from .checks import check_external_forces, check_state
 from .joints import motion_subspaces
 from .kinematics import (
-    _propagate_velocities,
     joint_layout,
     joint_twists,
     motion_transforms,
     parent_transforms,
+    propagate_velocities,
     world_transforms,
 )
 from .model import FREE, JOINT_DIMS, Model
@@ -82,7 +82,7 @@ def body_motion(model: Model, q, qd, qdd, gravity=None):
     return X, S, v, a
 
 
-def _rnea(model: Model, q, qd, qdd, f_ext=None, gravity=None):
+def rigid_body_forces(model: Model, q, qd, qdd, f_ext=None, gravity=None):
     """RNEA without the armature's ``armature * qdd`` (its velocity term on free joints
     included): the chain kernels where they apply, else the general one."""
     if kernels.supports(model):
@@ -133,7 +133,7 @@ def inverse_dynamics(model: Model, q, qd, qdd, f_ext=None):
     """
     q, qd, qdd = check_state(model, q=q, qd=qd, qdd=qdd)
     f_ext = check_external_forces(model, f_ext)
-    return _rnea(model, q, qd, qdd, f_ext) + model.armature * qdd
+    return rigid_body_forces(model, q, qd, qdd, f_ext) + model.armature * qdd
 
 
 @jax.jit
@@ -142,7 +142,7 @@ def bias_forces(model: Model, q, qd, f_ext=None):
     """``h(q, qd) = c(q, qd) + g(q)`` (nv,) (minus ``J^T f_ext`` if given): MuJoCo's
     ``qfrc_bias``."""
     q, qd = check_state(model, q=q, qd=qd)
-    return _rnea(model, q, qd, jnp.zeros_like(qd), check_external_forces(model, f_ext))
+    return rigid_body_forces(model, q, qd, jnp.zeros_like(qd), check_external_forces(model, f_ext))
 
 
 @jax.jit
@@ -151,7 +151,7 @@ def gravity_forces(model: Model, q):
     """``g(q)`` (nv,): the joint forces that hold the robot still against gravity."""
     q = check_state(model, q=q)
     zero = jnp.zeros(model.nv, jnp.result_type(q, model.dtype))
-    return _rnea(model, q, zero, zero)
+    return rigid_body_forces(model, q, zero, zero)
 
 
 @jax.jit
@@ -159,7 +159,8 @@ def gravity_forces(model: Model, q):
 def coriolis_forces(model: Model, q, qd):
     """``c(q, qd)`` (nv,): Coriolis and centripetal forces, quadratic in ``qd``."""
     q, qd = check_state(model, q=q, qd=qd)
-    return _rnea(model, q, qd, jnp.zeros_like(qd), gravity=jnp.zeros_like(model.gravity))
+    return rigid_body_forces(model, q, qd, jnp.zeros_like(qd),
+                             gravity=jnp.zeros_like(model.gravity))
 
 
 @jax.jit
@@ -247,7 +248,7 @@ def _forward_dynamics_general(model: Model, q, qd, tau, f_ext=None):
 
     # Pass 1 (root to leaves): twists v, velocity-product accelerations c, bias forces pA.
     vJ = joint_twists(model, S, qd)
-    v = _propagate_velocities(model, X, vJ)
+    v = propagate_velocities(model, X, vJ)
     c = jax.vmap(spatial.cross_motion)(v, vJ)
     pA = jax.vmap(spatial.cross_force)(v, _bmv(I, v))
     if f_ext is not None:

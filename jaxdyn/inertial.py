@@ -29,7 +29,7 @@ from .model import Model
 PARAMETER_NAMES = ("m", "mcx", "mcy", "mcz", "Ixx", "Iyy", "Izz", "Ixy", "Ixz", "Iyz")
 
 
-def _sym(Ixx, Iyy, Izz, Ixy, Ixz, Iyz):
+def symmetric3(Ixx, Iyy, Izz, Ixy, Ixz, Iyz):
     return jnp.stack([jnp.stack([Ixx, Ixy, Ixz]), jnp.stack([Ixy, Iyy, Iyz]),
                       jnp.stack([Ixz, Iyz, Izz])])
 
@@ -55,7 +55,7 @@ def body_from_parameters(pi):
     m, h = pi[0], pi[1:4]
     safe = jnp.where(m > 0, m, 1.0)
     com = jnp.where(m > 0, h / safe, 0.0)
-    I = _sym(*pi[4:10])
+    I = symmetric3(*pi[4:10])
     return m, com, I - _shift(m, com)
 
 
@@ -83,7 +83,7 @@ def with_inertial_parameters(model: Model, pi):
 
 def pseudo_inertia(pi):
     """The pseudo-inertia ``J`` (4, 4) of one body's ``pi`` (10,)."""
-    m, h, I = pi[0], pi[1:4], _sym(*pi[4:10])
+    m, h, I = pi[0], pi[1:4], symmetric3(*pi[4:10])
     Sigma = 0.5 * jnp.trace(I) * jnp.eye(3, dtype=I.dtype) - I
     return jnp.block([[Sigma, h[:, None]], [h[None, :], m[None, None]]])
 

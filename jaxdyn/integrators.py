@@ -47,7 +47,7 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 
 from . import compute, spatial
-from .checks import _check_vector, check_state
+from .checks import check_state, check_vector
 from .dynamics import forward_dynamics, inverse_dynamics, mass_matrix
 from .joints import difference_configuration, integrate_configuration
 from .model import BALL, FREE, Model
@@ -288,7 +288,7 @@ def euler_torques(model: Model, q, qd0, dt, method: str = SEMI_IMPLICIT_EULER):
                          f"{SEMI_IMPLICIT_EULER!r} or {SEMI_IMPLICIT_EULER_EXPLICIT_DAMPING!r},"
                          f" got {method!r}")
     q = q.astype(model.dtype)
-    qd0 = _check_vector(model, "qd0", qd0, model.nv, "nv")
+    qd0 = check_vector(model, "qd0", qd0, model.nv, "nv")
     dt = jnp.asarray(dt, model.dtype)
     u = jax.vmap(lambda a, b: difference_configuration(model, a, b, dt))(q[:-1], q[1:])
     w_next = jax.vmap(lambda a, v: _world_velocity(model, a, v))(q[:-1], u)

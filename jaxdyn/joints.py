@@ -213,10 +213,10 @@ def difference_configuration(model: Model, q0, q1, dt):
     Returns:
         (nv,) velocity.
     """
-    from .checks import _check_vector
+    from .checks import check_vector
 
-    q0 = _check_vector(model, "q0", q0, model.nq, "nq")
-    q1 = _check_vector(model, "q1", q1, model.nq, "nq")
+    q0 = check_vector(model, "q0", q0, model.nq, "nq")
+    q1 = check_vector(model, "q1", q1, model.nq, "nq")
     parts = []
     for i, jt in enumerate(model.joint_types):
         a, b = q0[model.q_slice(i)], q1[model.q_slice(i)]

@@ -153,8 +153,9 @@ def _chain_q(model: Model, p: chains.Plan, q):
 
 
 def rnea(model: Model, q, qd, qdd, f_ext=None, gravity=None):
-    """``tau = M qdd + h - J^T f_ext`` (nv,) without armature (``jaxdyn.dynamics._rnea``'s
-    contract): pass 1 twists, accelerations and net wrenches; pass 2 accumulates."""
+    """``tau = M qdd + h - J^T f_ext`` (nv,) without armature (the contract of
+    ``jaxdyn.dynamics.rigid_body_forces``): pass 1 twists, accelerations and net wrenches;
+    pass 2 accumulates."""
     p = _plan(model)
     dtype = q.dtype
     a0 = _world_acceleration(model, dtype, gravity)

@@ -89,10 +89,10 @@ def body_velocities(model: Model, q, qd):
     q, qd = check_state(model, q=q, qd=qd)
     X = motion_transforms(model, q)
     vJ = joint_twists(model, motion_subspaces(model, joint_layout(model)).astype(X.dtype), qd)
-    return _propagate_velocities(model, X, vJ)
+    return propagate_velocities(model, X, vJ)
 
 
-def _propagate_velocities(model: Model, X, vJ):
+def propagate_velocities(model: Model, X, vJ):
     """Root to leaves: ``v_i = X_i v_parent + vJ_i`` with X the (nbodies, 6, 6) motion
     transforms."""
     step = lambda x, v_parent: spatial.matvec(x[0], v_parent) + x[1]

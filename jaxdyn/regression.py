@@ -31,7 +31,7 @@ import numpy as np
 from . import compute, spatial, tree
 from .checks import check_state
 from .dynamics import body_motion
-from .inertial import _sym
+from .inertial import symmetric3
 from .kinematics import joint_layout, parent_transforms, world_transforms
 from .model import FREE, Model
 
@@ -39,7 +39,7 @@ from .model import FREE, Model
 def _body_wrench(pi, a, v):
     """``I a + v x* I v`` (6,) for the inertia of parameters ``pi`` (10,) about the frame
     origin, with ``I v = (Ibar w + h x v_l, m v_l - h x w)``."""
-    m, h, Ibar = pi[0], pi[1:4], _sym(*pi[4:10])
+    m, h, Ibar = pi[0], pi[1:4], symmetric3(*pi[4:10])
 
     def inertia_times(x):
         w, vl = x[:3], x[3:]
