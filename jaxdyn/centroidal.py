@@ -34,9 +34,9 @@ import numpy as np
 from . import compute, spatial, tree
 from .checks import check_state
 from .dynamics import body_inertias, body_motion
-from .joints import motion_subspaces
-from .kinematics import joint_layout, parent_transforms, world_transforms
-from .model import FREE, Model, ModelError
+from .joints import free_joints
+from .kinematics import dof_axes, joint_layout, reference_poses
+from .model import Model, ModelError
 
 ANGULAR = ("world", "body")
 
@@ -45,20 +45,9 @@ def _frames(model: Model, q):
     """Bodies' poses in the reference frame (world axes, origin at body 0's origin), that
     origin in the world, the bodies' inertias (nbodies, 6, 6) in the reference frame and the
     dof axes (nv, 6)."""
-    Rw, pw = world_transforms(model, parent_transforms(model, q))
-    origin = pw[0]
-    X_ref = (Rw, pw - origin)
-    dtype = Rw.dtype
-    I = jax.vmap(spatial.inertia_to_parent)(X_ref, body_inertias(model).astype(dtype))
-    layout = joint_layout(model)
-    S = motion_subspaces(model, layout).astype(dtype)
-    to_ref = jax.vmap(jax.vmap(spatial.motion_to_parent, in_axes=(None, 1), out_axes=1))
-    s = to_ref(X_ref, S).transpose(0, 2, 1).reshape(-1, 6)[layout.dof_flat]
-    return X_ref, origin, I, s
-
-
-def _subtree_inertias(model: Model, I):
-    return jnp.einsum("ij,jkl->ikl", jnp.asarray(tree.ancestor_mask(model), I.dtype), I)
+    X_ref, origin = reference_poses(model, q)
+    I = jax.vmap(spatial.inertia_to_parent)(X_ref, body_inertias(model).astype(origin.dtype))
+    return X_ref, origin, I, dof_axes(model, X_ref)
 
 
 def _com_of(I):
@@ -95,7 +84,7 @@ def center_of_mass(model: Model, q, body: str | None = None):
     q = check_state(model, q=q)
     b = _body_index(model, body)
     _, origin, I, _ = _frames(model, q)
-    IC = jnp.sum(I, axis=0) if b is None else _subtree_inertias(model, I)[b]
+    IC = jnp.sum(I, axis=0) if b is None else tree.subtree_sums(model, I)[b]
     return _com_of(IC)[1] + origin
 
 
@@ -106,16 +95,15 @@ def com_jacobian(model: Model, q, body: str | None = None):
     q = check_state(model, q=q)
     b = _body_index(model, body)
     _, _, I, s = _frames(model, q)
-    IC = _subtree_inertias(model, I)
+    IC = tree.subtree_sums(model, I)
     dof_body = joint_layout(model).dof_body
     if b is None:  # every body: the root subtrees' sums
         deeper = IC[dof_body]
         m = jnp.sum(model.mass).astype(I.dtype)
         moves = np.ones(model.nv, bool)
     else:
-        A = tree.ancestor_mask(model)
-        below = A[b, dof_body]  # the dof's body is b or in its subtree
-        above = A[dof_body, b]  # the dof's body is an ancestor of b
+        below = tree.ancestor_mask(model)[b, dof_body]  # the dof's body is b or below it
+        above = tree.dof_support(model)[:, b]  # the dof's body is b or an ancestor of b
         deeper = jnp.where(jnp.asarray(below)[:, None, None], IC[dof_body], IC[b][None])
         m = IC[b][3, 3]
         moves = below | above
@@ -138,7 +126,7 @@ def centroidal_momentum_matrix(model: Model, q):
     ``[angular; linear]`` (module notes)."""
     q = check_state(model, q=q)
     _, _, I, s = _frames(model, q)
-    IC = _subtree_inertias(model, I)
+    IC = tree.subtree_sums(model, I)
     A_O = jnp.einsum("kij,kj->ik", IC[joint_layout(model).dof_body], s)  # (6, nv)
     c = _com_of(jnp.sum(I, axis=0))[1]
     return _move_to(c, A_O.T).T
@@ -194,13 +182,8 @@ def _check_angular(angular):
 def _free_rotations(model: Model, q):
     """(velocity offset, R world-from-body) of every free joint (rotation in its parent: for
     a free root, in the world)."""
-    out = []
-    for i, jt in enumerate(model.joint_types):
-        if jt == FREE:
-            qi = q[model.q_slice(i)]
-            R0 = model.joint_rotation[i].astype(q.dtype)
-            out.append((model.v_offsets[i], R0 @ spatial.quat_to_matrix(qi[3:7])))
-    return out
+    return [(sv.start, model.joint_rotation[i].astype(q.dtype)
+             @ spatial.quat_to_matrix(q[sq][3:7])) for i, sq, sv in free_joints(model)]
 
 
 def _rotate(model, q, x, angular, inverse=False):

@@ -29,16 +29,16 @@ import jax.numpy as jnp
 from . import compute, spatial, tree
 from .checks import check_state
 from .dynamics import body_inertias
-from .joints import motion_subspaces
+from .joints import free_joints, motion_subspaces
 from .kinematics import (
+    dof_axes,
     joint_layout,
     joint_twists,
     motion_transforms,
-    parent_transforms,
     propagate_velocities,
-    world_transforms,
+    reference_poses,
 )
-from .model import FREE, Model
+from .model import Model
 
 _mv, _mm, _T = spatial.matvec, spatial.matmul, spatial.transpose
 
@@ -68,46 +68,31 @@ def coriolis_matrix(model: Model, q, qd):
     ``coriolis_forces``) and ``Mdot - 2 C`` is skew-symmetric (module notes for the
     algorithm)."""
     q, qd = check_state(model, q=q, qd=qd)
-    layout = joint_layout(model)
-    R, p = parent_transforms(model, q)
-    Rw, pw = world_transforms(model, (R, p))
-    X_ref_body = (Rw, pw - pw[0])
-    dtype = R.dtype
-
-    S = motion_subspaces(model, layout).astype(dtype)
+    X_ref_body, _ = reference_poses(model, q)
+    dtype = X_ref_body[0].dtype
+    S = motion_subspaces(model, joint_layout(model)).astype(dtype)
     v_body = propagate_velocities(model, motion_transforms(model, q), joint_twists(model, S, qd))
     v = jax.vmap(spatial.motion_to_parent)(X_ref_body, v_body)  # (nbodies, 6), fixed frame
     I = jax.vmap(spatial.inertia_to_parent)(X_ref_body, body_inertias(model).astype(dtype))
     B = jax.vmap(_coriolis_operator)(I, v)
-    A = tree.ancestor_mask(model)
-    mask = jnp.asarray(A, dtype)
-    IC = jnp.einsum("ij,jkl->ikl", mask, I)
-    BC = jnp.einsum("ij,jkl->ikl", mask, B)
+    b = joint_layout(model).dof_body
+    IC_d, BC_d = tree.subtree_sums(model, I)[b], tree.subtree_sums(model, B)[b]  # (nv, 6, 6)
 
-    to_ref = jax.vmap(jax.vmap(spatial.motion_to_parent, in_axes=(None, 1), out_axes=1))
-    Sw = to_ref(X_ref_body, S)  # (nbodies, 6, W)
-    Sdot = jax.vmap(jax.vmap(spatial.cross_motion, in_axes=(None, 1), out_axes=1))(v, Sw)
-    flat = lambda Y: Y.transpose(0, 2, 1).reshape(-1, 6)[layout.dof_flat]  # (nv, 6)
-    s, sdot = flat(Sw), flat(Sdot)
-    b = layout.dof_body
-    IC_d, BC_d = IC[b], BC[b]  # (nv, 6, 6): the subtree of each dof's body
-
+    s = dof_axes(model, X_ref_body, S)  # (nv, 6)
+    sdot = jax.vmap(spatial.cross_motion)(v[b], s)
     F = _mv(IC_d, sdot) + _mv(BC_d, s)  # column k of the upper part
     upper = s @ F.T  # [j, k] = s_j . F_k
     P, Q = _mv(IC_d, s), _mv(_T(BC_d), s)  # row j of the lower part
     lower = P @ sdot.T + Q @ s.T  # [j, k] = P_j . sdot_k + Q_j . s_k
 
-    keep_upper = A[b][:, b]  # b(j) is b(k) or an ancestor of it
-    keep_lower = A[b][:, b].T & (b[:, None] != b[None, :])
+    keep_upper = tree.dof_ancestry(model)  # b(j) is b(k) or an ancestor of it
+    keep_lower = keep_upper.T & (b[:, None] != b[None, :])
     C = jnp.where(keep_upper, upper, jnp.where(keep_lower, lower, 0.0))
     # A free joint's armature velocity term a (w x v) on its linear dofs (jaxdyn.dynamics):
     # a [w]x, skew-symmetric (the armature adds a constant to M).
-    for i, jt in enumerate(model.joint_types):
-        if jt == FREE:
-            o = model.v_offsets[i]
-            lin = slice(o + 3, o + 6)
-            C = C.at[lin, lin].add(model.armature[lin, None].astype(dtype)
-                                   * spatial.skew(qd[o:o + 3]))
+    for _, _, sv in free_joints(model):
+        lin = slice(sv.start + 3, sv.stop)
+        C = C.at[lin, lin].add(model.armature[lin, None].astype(dtype) * spatial.skew(qd[sv][:3]))
     return C
 
 

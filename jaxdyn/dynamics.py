@@ -33,14 +33,14 @@ import numpy as np
 
 from . import compute, kernels, spatial, tree
 from .checks import check_external_forces, check_state
-from .joints import motion_subspaces
+from .joints import free_joints, motion_subspaces
 from .kinematics import (
+    dof_axes,
     joint_layout,
     joint_twists,
     motion_transforms,
-    parent_transforms,
     propagate_velocities,
-    world_transforms,
+    reference_poses,
 )
 from .model import FREE, JOINT_DIMS, Model
 
@@ -97,11 +97,9 @@ def free_armature_forces(model: Model, qd):
     linear dofs, with ``(w, v)`` its twist ``qd`` (body frame) and ``a`` their armature;
     zero elsewhere (module notes). Part of the bias and Coriolis forces."""
     out = jnp.zeros_like(qd)
-    for b, jt in enumerate(model.joint_types):
-        if jt == FREE:
-            o = model.v_offsets[b]
-            w, v = qd[o:o + 3], qd[o + 3:o + 6]
-            out = out.at[o + 3:o + 6].set(model.armature[o + 3:o + 6] * spatial.cross(w, v))
+    for _, _, sv in free_joints(model):
+        lin = slice(sv.start + 3, sv.stop)
+        out = out.at[lin].set(model.armature[lin] * spatial.cross(qd[sv][:3], qd[lin]))
     return out
 
 
@@ -190,30 +188,17 @@ def mass_matrix(model: Model, q):
 
 def _mass_matrix_general(model: Model, q):
     """CRBA for any joint types, vectorised over bodies (see ``mass_matrix``)."""
-    layout = joint_layout(model)
-    R, p = parent_transforms(model, q)
-    Rw, pw = world_transforms(model, (R, p))
-    X_ref_body = (Rw, pw - pw[0])  # a world-aligned frame at body 0 keeps float32 accurate
-    dtype = R.dtype
-
-    # Subtree (composite) inertias: a static ancestor-mask sum of the bodies' inertias.
+    X_ref_body, _ = reference_poses(model, q)
+    dtype = X_ref_body[0].dtype
+    # Subtree (composite) inertias and the dof axes in the reference frame; F = IC s per dof.
     Iw = jax.vmap(spatial.inertia_to_parent)(X_ref_body, body_inertias(model).astype(dtype))
-    A = tree.ancestor_mask(model)
-    IC = jnp.einsum("ij,jkl->ikl", jnp.asarray(A, dtype), Iw)
-
-    # Dof axes in the reference frame, and F = IC S for each dof.
-    S = motion_subspaces(model, layout).astype(dtype)
-    to_ref = jax.vmap(jax.vmap(spatial.motion_to_parent, in_axes=(None, 1), out_axes=1))
-    Sw = to_ref(X_ref_body, S)  # (nbodies, 6, W)
-    F = _mm(IC, Sw)
-    flat = lambda X: X.transpose(0, 2, 1).reshape(-1, 6)[layout.dof_flat]  # (nv, 6)
-    Sw_d, F_d = flat(Sw), flat(F)
-    M_full = _mm(Sw_d, F_d.T)
-
+    IC = tree.subtree_sums(model, Iw)
+    s = dof_axes(model, X_ref_body)  # (nv, 6)
+    F = _mv(IC[joint_layout(model).dof_body], s)
     # Keep entries where d1's body is d2's or an ancestor, with d1 <= d2 (ancestors' dofs come
     # first), then mirror, so that M is exactly symmetric.
-    keep = A[layout.dof_body][:, layout.dof_body] & np.triu(np.ones((model.nv, model.nv), bool))
-    upper = jnp.where(keep, M_full, 0.0)
+    keep = tree.dof_ancestry(model) & np.triu(np.ones((model.nv, model.nv), bool))
+    upper = jnp.where(keep, s @ F.T, 0.0)
     return upper + jnp.triu(upper, 1).T + jnp.diag(model.armature).astype(dtype)
 
 

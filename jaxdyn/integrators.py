@@ -49,8 +49,9 @@ import jax.scipy.linalg as jsl
 from . import compute, spatial
 from .checks import check_state, check_vector
 from .dynamics import forward_dynamics, inverse_dynamics, mass_matrix
-from .joints import difference_configuration, integrate_configuration
-from .model import BALL, FREE, Model
+from .joint_types import joint_type
+from .joints import difference_configuration, free_joints, integrate_configuration
+from .model import Model
 
 SEMI_IMPLICIT_EULER = "semi_implicit_euler"
 SEMI_IMPLICIT_EULER_EXPLICIT_DAMPING = "semi_implicit_euler_explicit_damping"
@@ -67,15 +68,9 @@ def _check_method(method: str):
         raise ValueError(f"unknown integration method {method!r}; expected one of {METHODS}")
 
 
-def _free_joints(model: Model):
-    """(q slice, v slice) of every free joint."""
-    return [(model.q_slice(i), model.v_slice(i))
-            for i, jt in enumerate(model.joint_types) if jt == FREE]
-
-
 def _world_velocity(model: Model, q, qd):
     """``qd`` with every free joint's body-frame linear velocity ``v`` replaced by ``R v``."""
-    for sq, sv in _free_joints(model):
+    for _, sq, sv in free_joints(model):
         R = spatial.quat_to_matrix(q[sq][3:7])
         qd = qd.at[sv.start + 3:sv.stop].set(R @ qd[sv][3:6])
     return qd
@@ -83,7 +78,7 @@ def _world_velocity(model: Model, q, qd):
 
 def _body_velocity(model: Model, q, w):
     """Inverse of ``_world_velocity`` at ``q``."""
-    for sq, sv in _free_joints(model):
+    for _, sq, sv in free_joints(model):
         R = spatial.quat_to_matrix(q[sq][3:7])
         w = w.at[sv.start + 3:sv.stop].set(R.T @ w[sv][3:6])
     return w
@@ -91,7 +86,7 @@ def _body_velocity(model: Model, q, w):
 
 def _world_acceleration(model: Model, q, qd, qdd):
     """Time derivative of ``_world_velocity``: free joints' linear part ``R (vdot + w x v)``."""
-    for sq, sv in _free_joints(model):
+    for _, sq, sv in free_joints(model):
         R = spatial.quat_to_matrix(q[sq][3:7])
         w, v = qd[sv][0:3], qd[sv][3:6]
         qdd = qdd.at[sv.start + 3:sv.stop].set(R @ (qdd[sv][3:6] + jnp.cross(w, v)))
@@ -100,7 +95,7 @@ def _world_acceleration(model: Model, q, qd, qdd):
 
 def _body_acceleration(model: Model, q, qd, wdot):
     """Inverse of ``_world_acceleration`` at ``(q, qd)``."""
-    for sq, sv in _free_joints(model):
+    for _, sq, sv in free_joints(model):
         R = spatial.quat_to_matrix(q[sq][3:7])
         w, v = qd[sv][0:3], qd[sv][3:6]
         wdot = wdot.at[sv.start + 3:sv.stop].set(R.T @ wdot[sv][3:6] - jnp.cross(w, v))
@@ -131,8 +126,8 @@ def _semi_implicit_euler_explicit_damping(model, q, qd, tau, dt, f_ext):
 
 def _rotation_joints(model: Model):
     """Velocity index of the first of the 3 angular rates of every ball and free joint."""
-    return [model.v_slice(i).start for i, jt in enumerate(model.joint_types)
-            if jt in (BALL, FREE)]
+    return [model.v_offsets[i] + joint_type(jt).rotation[1].start
+            for i, jt in enumerate(model.joint_types) if joint_type(jt).rotation]
 
 
 def _algebra_rates(model: Model, theta, w):

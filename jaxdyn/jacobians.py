@@ -25,8 +25,7 @@ import jax.numpy as jnp
 from . import compute, spatial, tree
 from .checks import check_state
 from .dynamics import body_motion
-from .joints import motion_subspaces
-from .kinematics import joint_layout, parent_transforms, world_transforms
+from .kinematics import dof_axes, parent_transforms, world_transforms
 from .model import Model, ModelError
 
 REFERENCES = ("local", "world", "local_world_aligned")
@@ -84,17 +83,12 @@ def frame_jacobian(model: Model, q, target: str, offset=None,
     linear]``, in ``reference``."""
     _check_reference(reference)
     q = check_state(model, q=q)
-    layout = joint_layout(model)
     Xw = world_transforms(model, parent_transforms(model, q))
     b, X_wt, _ = _target_pose(model, Xw, target, offset)
-    dtype = Xw[0].dtype
     if b < 0:
-        return jnp.zeros((6, model.nv), dtype)
-    S = motion_subspaces(model, layout).astype(dtype)
-    to_world = jax.vmap(jax.vmap(spatial.motion_to_parent, in_axes=(None, 1), out_axes=1))
-    Sw = to_world(Xw, S).transpose(0, 2, 1).reshape(-1, 6)[layout.dof_flat]  # (nv, 6)
-    moves = tree.ancestor_mask(model)[layout.dof_body, b]  # dof's body supports the target
-    J_world = jnp.where(jnp.asarray(moves)[:, None], Sw, 0.0)  # (nv, 6)
+        return jnp.zeros((6, model.nv), Xw[0].dtype)
+    moves = tree.dof_support(model)[:, b]  # the dof moves the target's body
+    J_world = jnp.where(jnp.asarray(moves)[:, None], dof_axes(model, Xw), 0.0)  # (nv, 6)
     to_local = jax.vmap(spatial.motion_to_child, in_axes=(None, 0))
     J_local = to_local(X_wt, J_world)
     return jax.vmap(_express, in_axes=(0, None, None, None))(J_local, X_wt[0], X_wt,

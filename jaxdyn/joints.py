@@ -1,54 +1,32 @@
-"""Per-joint math: joint transform, motion subspace, configuration integration.
+"""A model's joints together: the padded joint space (``JointLayout``), every body's joint
+transform and motion subspace, and configurations (neutral, random, integrate, difference).
 
-Joint coordinates (``q``) and velocities (``qd``) per joint type:
-
-* revolute / continuous: angle (1,), angular rate (1,) about ``axis``.
-* prismatic: displacement (1,), rate (1,) along ``axis``.
-* ball: unit quaternion ``(w, x, y, z)`` (4,); angular velocity in the child frame (3,).
-* free: position of the body origin in the parent frame (3,) then its orientation quaternion
-  (4,); the body twist ``[angular; linear]`` in the body frame (6,).
-
-For all of these the motion subspace ``S`` is constant in the child frame, so the joint's
-velocity-product term ``c_J`` (Featherstone's notation) is zero.
+The math of one joint of each type lives in ``jaxdyn.joint_types`` (coordinates, velocities
+and conventions are listed there); the functions here apply it to all bodies, grouped by
+type.
 """
 
 from __future__ import annotations
+
+import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import compute, spatial
-from .model import BALL, CONTINUOUS, FREE, JOINT_DIMS, PRISMATIC, REVOLUTE, Model
+from . import compute
+from .joint_types import FREE, JOINT_DIMS, joint_type
+from .model import Model
 
 
-def joint_transform(joint_type: str, axis, qi):
+def joint_transform(joint_type_name: str, axis, qi):
     """``X_joint_child`` (R (3, 3), p (3,)) of one joint at its coordinates ``qi``."""
-    dtype = axis.dtype
-    if joint_type in (REVOLUTE, CONTINUOUS):
-        return spatial.rotation_about_axis(axis, qi[0]), jnp.zeros(3, dtype)
-    if joint_type == PRISMATIC:
-        return jnp.eye(3, dtype=dtype), axis * qi[0]
-    if joint_type == BALL:
-        return spatial.quat_to_matrix(qi), jnp.zeros(3, dtype)
-    if joint_type == FREE:
-        return spatial.quat_to_matrix(qi[3:7]), qi[0:3]
-    raise ValueError(f"unknown joint type {joint_type!r}")
+    return joint_type(joint_type_name).transform(axis, qi)
 
 
-def motion_subspace(joint_type: str, axis):
+def motion_subspace(joint_type_name: str, axis):
     """Motion subspace ``S`` (6, nv_joint) in the child frame: joint twist = ``S @ qd_i``."""
-    dtype = axis.dtype
-    zero3 = jnp.zeros(3, dtype)
-    if joint_type in (REVOLUTE, CONTINUOUS):
-        return jnp.concatenate([axis, zero3])[:, None]
-    if joint_type == PRISMATIC:
-        return jnp.concatenate([zero3, axis])[:, None]
-    if joint_type == BALL:
-        return jnp.concatenate([jnp.eye(3, dtype=dtype), jnp.zeros((3, 3), dtype)])
-    if joint_type == FREE:
-        return jnp.eye(6, dtype=dtype)
-    raise ValueError(f"unknown joint type {joint_type!r}")
+    return joint_type(joint_type_name).subspace(axis)
 
 
 class JointLayout:
@@ -97,6 +75,20 @@ class JointLayout:
         return x_padded.reshape(-1)[self.dof_flat]
 
 
+_layout = functools.lru_cache(maxsize=256)(JointLayout)
+
+
+def joint_layout(model: Model) -> JointLayout:
+    """The model's padded joint-space index maps (cached per joint-type tuple)."""
+    return _layout(model.joint_types)
+
+
+def free_joints(model: Model) -> list[tuple[int, slice, slice]]:
+    """(body, q slice, v slice) of every free joint."""
+    return [(i, model.q_slice(i), model.v_slice(i))
+            for i, jt in enumerate(model.joint_types) if jt == FREE]
+
+
 def joint_transforms(model: Model, q, layout: JointLayout):
     """``X_joint_child`` of every body at ``q``: (R (nbodies, 3, 3), p (nbodies, 3)),
     computed per joint type for all bodies of that type at once."""
@@ -123,18 +115,14 @@ def motion_subspaces(model: Model, layout: JointLayout):
     return S
 
 
+def _per_joint(model: Model, parts):
+    """The per-joint pieces concatenated in ``q`` or ``qd`` order."""
+    return jnp.concatenate(parts) if parts else jnp.zeros(0, model.dtype)
+
+
 def neutral_configuration(model: Model):
     """``q`` (nq,) with every angle and displacement 0 and every quaternion the identity."""
-    parts = []
-    for jt in model.joint_types:
-        nq = JOINT_DIMS[jt][0]
-        qi = jnp.zeros(nq, model.dtype)
-        if jt == BALL:
-            qi = qi.at[0].set(1.0)
-        elif jt == FREE:
-            qi = qi.at[3].set(1.0)
-        parts.append(qi)
-    return jnp.concatenate(parts) if parts else jnp.zeros(0, model.dtype)
+    return _per_joint(model, [joint_type(jt).neutral(model.dtype) for jt in model.joint_types])
 
 
 def random_configuration(model: Model, key, position_range: float = 1.0):
@@ -144,24 +132,10 @@ def random_configuration(model: Model, key, position_range: float = 1.0):
     +-1e16), quaternions uniform on SO(3), free-joint positions uniform in
     ``[-position_range, position_range]``."""
     keys = jax.random.split(key, max(model.nbodies, 1))
-    parts = []
-    for i, jt in enumerate(model.joint_types):
-        if jt in (REVOLUTE, CONTINUOUS, PRISMATIC):
-            r = position_range if jt == PRISMATIC else jnp.pi
-            lo, hi = model.q_lower[i], model.q_upper[i]
-            clo, chi = jnp.maximum(lo, -r), jnp.minimum(hi, r)
-            lo, hi = jnp.where(clo <= chi, clo, lo), jnp.where(clo <= chi, chi, hi)
-            parts.append(jax.random.uniform(keys[i], (1,), model.dtype, lo, hi))
-        else:
-            k1, k2 = jax.random.split(keys[i])
-            quat = jax.random.normal(k1, (4,), model.dtype)
-            quat = quat / jnp.linalg.norm(quat)
-            if jt == FREE:
-                pos = jax.random.uniform(k2, (3,), model.dtype, -position_range, position_range)
-                parts.append(jnp.concatenate([pos, quat]))
-            else:
-                parts.append(quat)
-    return jnp.concatenate(parts) if parts else jnp.zeros(0, model.dtype)
+    return _per_joint(model, [
+        joint_type(jt).random(keys[i], model.q_lower[i], model.q_upper[i], position_range,
+                              model.dtype)
+        for i, jt in enumerate(model.joint_types)])
 
 
 @jax.jit
@@ -182,18 +156,9 @@ def integrate_configuration(model: Model, q, qd, dt):
     from .checks import check_state
 
     q, qd = check_state(model, q=q, qd=qd)
-    parts = []
-    for i, jt in enumerate(model.joint_types):
-        qi, vi = q[model.q_slice(i)], qd[model.v_slice(i)]
-        if jt == BALL:
-            parts.append(spatial.quat_integrate(qi, vi, dt))
-        elif jt == FREE:
-            R = spatial.quat_to_matrix(qi[3:7])
-            pos = qi[0:3] + dt * (R @ vi[3:6])
-            parts.append(jnp.concatenate([pos, spatial.quat_integrate(qi[3:7], vi[0:3], dt)]))
-        else:
-            parts.append(qi + dt * vi)
-    return jnp.concatenate(parts) if parts else q
+    return _per_joint(model, [
+        joint_type(jt).integrate(q[model.q_slice(i)], qd[model.v_slice(i)], dt)
+        for i, jt in enumerate(model.joint_types)])
 
 
 @jax.jit
@@ -217,20 +182,6 @@ def difference_configuration(model: Model, q0, q1, dt):
 
     q0 = check_vector(model, "q0", q0, model.nq, "nq")
     q1 = check_vector(model, "q1", q1, model.nq, "nq")
-    parts = []
-    for i, jt in enumerate(model.joint_types):
-        a, b = q0[model.q_slice(i)], q1[model.q_slice(i)]
-        if jt == BALL:
-            parts.append(_rotation_rate(a, b, dt))
-        elif jt == FREE:
-            R0 = spatial.quat_to_matrix(a[3:7])
-            parts.append(jnp.concatenate([_rotation_rate(a[3:7], b[3:7], dt),
-                                          R0.T @ (b[0:3] - a[0:3]) / dt]))
-        else:
-            parts.append((b - a) / dt)
-    return jnp.concatenate(parts) if parts else q0
-
-
-def _rotation_rate(quat0, quat1, dt):
-    """Body-frame angular velocity (3,) that turns ``quat0`` into ``quat1`` in ``dt``."""
-    return spatial.quat_log(spatial.quat_multiply(spatial.quat_conjugate(quat0), quat1)) / dt
+    return _per_joint(model, [
+        joint_type(jt).difference(q0[model.q_slice(i)], q1[model.q_slice(i)], dt)
+        for i, jt in enumerate(model.joint_types)])

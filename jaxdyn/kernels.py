@@ -28,7 +28,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import chains, soa, spatial, tree
-from .kinematics import joint_layout
 from .model import PRISMATIC, Model
 
 
@@ -237,8 +236,7 @@ def _free_axes_stacked(X):
 def _mass_matrix_pattern(model: Model) -> np.ndarray:
     """(nv, nv) static mask of the upper triangle's structural nonzeros: ``i <= j`` and dof
     ``i``'s body is dof ``j``'s body or one of its ancestors."""
-    body = joint_layout(model).dof_body
-    return tree.ancestor_mask(model)[body][:, body] & np.triu(np.ones((model.nv,) * 2, bool))
+    return tree.dof_ancestry(model) & np.triu(np.ones((model.nv,) * 2, bool))
 
 
 def crba(model: Model, q):
@@ -532,7 +530,7 @@ def rnea_derivatives(model: Model, q, qd, qdd, f_ext=None):
     J, G, P, Q, dFv, dAq, dV, dAv = (
         _stack_dofs(model, p, [cols[i] for cols in free_cols],
                     None if chain_cols is None else chain_cols[i]) for i in range(8))
-    anc = _ancestor_dof_mask(model)
+    anc = tree.dof_ancestry(model)
     below = anc.T & ~anc  # [l, k]: dof l's body is a strict descendant of dof k's body
     dq = (jnp.where(anc, J @ G.T, 0.0)
           + jnp.where(below, jnp.concatenate([P, Q], 1) @ jnp.concatenate([dAq, dV], 1).T, 0.0))
@@ -543,9 +541,3 @@ def rnea_derivatives(model: Model, q, qd, qdd, f_ext=None):
         dq = dq.at[o:o + 6, o:o + 6].add(-own_blocks[k])
     Mu = jnp.where(_mass_matrix_pattern(model), J @ P.T, 0.0)
     return dq, dv, Mu + jnp.triu(Mu, 1).T
-
-
-def _ancestor_dof_mask(model: Model) -> np.ndarray:
-    """(nv, nv) ``A[k, l]``: dof ``k``'s body is dof ``l``'s body or one of its ancestors."""
-    body = joint_layout(model).dof_body
-    return tree.ancestor_mask(model)[body][:, body]

@@ -2,22 +2,13 @@
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 
 from . import compute, spatial, tree
 from .checks import check_state
-from .joints import JointLayout, joint_transforms
+from .joints import joint_layout, joint_transforms, motion_subspaces
 from .model import Model
-
-_layout = functools.lru_cache(maxsize=256)(JointLayout)
-
-
-def joint_layout(model: Model) -> JointLayout:
-    """The model's padded joint-space index maps (cached per joint-type tuple)."""
-    return _layout(model.joint_types)
 
 
 def parent_transforms(model: Model, q):
@@ -84,8 +75,6 @@ def joint_twists(model: Model, S, qd):
 @compute.scoped
 def body_velocities(model: Model, q, qd):
     """Twist of every body in its own frame, [angular; linear], shape (nbodies, 6)."""
-    from .joints import motion_subspaces
-
     q, qd = check_state(model, q=q, qd=qd)
     X = motion_transforms(model, q)
     vJ = joint_twists(model, motion_subspaces(model, joint_layout(model)).astype(X.dtype), qd)
@@ -97,3 +86,23 @@ def propagate_velocities(model: Model, X, vJ):
     transforms."""
     step = lambda x, v_parent: spatial.matvec(x[0], v_parent) + x[1]
     return tree.forward_pass(model, step, (X, vJ), jnp.zeros(6, vJ.dtype))
+
+
+def reference_poses(model: Model, q):
+    """The bodies' poses ``X_ref_body`` (R (nbodies, 3, 3), p (nbodies, 3)) in the frame the
+    vectorised kernels (CRBA, Coriolis, regressor, centroidal) work in: world axes, origin at
+    body 0's origin, so float32 keeps its digits where the robot is; and that origin (3,) in
+    the world."""
+    Rw, pw = world_transforms(model, parent_transforms(model, q))
+    return (Rw, pw - pw[0]), pw[0]
+
+
+def dof_axes(model: Model, X_frame_body, S=None):
+    """Every dof's motion axis (nv, 6) ``[angular; linear]`` in the frame ``X_frame_body``
+    (the bodies' poses in it, e.g. ``reference_poses`` or ``forward_kinematics``) maps body
+    motions to; ``S``: the padded subspaces (nbodies, 6, W) (default the model's)."""
+    layout = joint_layout(model)
+    if S is None:
+        S = motion_subspaces(model, layout).astype(X_frame_body[0].dtype)
+    to_frame = jax.vmap(jax.vmap(spatial.motion_to_parent, in_axes=(None, 1), out_axes=1))
+    return to_frame(X_frame_body, S).transpose(0, 2, 1).reshape(-1, 6)[layout.dof_flat]

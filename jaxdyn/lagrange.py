@@ -26,8 +26,9 @@ import jax.numpy as jnp
 from . import compute, spatial
 from .checks import check_state
 from .dynamics import body_inertias, mass_matrix
+from .joint_types import joint_type
 from .kinematics import body_velocities, forward_kinematics
-from .model import BALL, FREE, Model
+from .model import Model
 
 
 @jax.jit
@@ -58,47 +59,18 @@ def lagrangian(model: Model, q, qd):
     return kinetic_energy(model, q, qd) - potential_energy(model, q)
 
 
-def _se3_exp_translation(phi, rho):
-    """``V(phi) rho``, the translation of ``exp_SE3((phi, rho))``, as its series to third
-    order (every derivative at 0 that the chart's users take is exact)."""
-    a = spatial.cross(phi, rho)
-    return rho + 0.5 * a + spatial.cross(phi, a) / 6.0
-
-
 def local_chart(model: Model, q, delta):
     """``q(delta)`` (nq,): the configuration ``q`` moved by ``delta`` (nv,) (module notes)."""
-    parts = []
-    for i, jt in enumerate(model.joint_types):
-        qi, di = q[model.q_slice(i)], delta[model.v_slice(i)]
-        if jt == BALL:
-            parts.append(spatial.quat_multiply(qi, spatial.quat_exp(di)))
-        elif jt == FREE:
-            quat = qi[3:7]
-            R = spatial.quat_to_matrix(quat)
-            pos = qi[0:3] + spatial.matvec(R, _se3_exp_translation(di[:3], di[3:]))
-            parts.append(jnp.concatenate([pos, spatial.quat_multiply(quat, spatial.quat_exp(
-                di[:3]))]))
-        else:
-            parts.append(qi + di)
+    parts = [joint_type(jt).chart(q[model.q_slice(i)], delta[model.v_slice(i)])
+             for i, jt in enumerate(model.joint_types)]
     return jnp.concatenate(parts) if parts else q
 
 
 def velocity_from_qdot(model: Model, q, qdot):
     """The model's velocity (nv,) of a configuration moving at ``d q / dt = qdot`` (nq,):
     body angular velocity for quaternions, body twist for free joints."""
-    parts = []
-    conj = jnp.array([1.0, -1.0, -1.0, -1.0], q.dtype)
-    omega = lambda quat, dquat: (2.0 * spatial.quat_multiply(quat * conj, dquat)[1:]
-                                 / jnp.dot(quat, quat))
-    for i, jt in enumerate(model.joint_types):
-        qi, dqi = q[model.q_slice(i)], qdot[model.q_slice(i)]
-        if jt == BALL:
-            parts.append(omega(qi, dqi))
-        elif jt == FREE:
-            v = spatial.matvec(spatial.quat_to_matrix(qi[3:7]).T, dqi[0:3])
-            parts.append(jnp.concatenate([omega(qi[3:7], dqi[3:7]), v]))
-        else:
-            parts.append(dqi)
+    parts = [joint_type(jt).velocity_from_qdot(q[model.q_slice(i)], qdot[model.q_slice(i)])
+             for i, jt in enumerate(model.joint_types)]
     return jnp.concatenate(parts) if parts else qdot
 
 

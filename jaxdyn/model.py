@@ -24,21 +24,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-REVOLUTE = "revolute"
-CONTINUOUS = "continuous"
-PRISMATIC = "prismatic"
-BALL = "ball"
-FREE = "free"
-FIXED = "fixed"
-
-#: Joint types a Model body may have, with (nq, nv) of each.
-JOINT_DIMS = {
-    REVOLUTE: (1, 1),
-    CONTINUOUS: (1, 1),
-    PRISMATIC: (1, 1),
-    BALL: (4, 3),
-    FREE: (7, 6),
-}
+from .joint_types import (  # noqa: F401 (the joint-type names, re-exported)
+    BALL,
+    CONTINUOUS,
+    FIXED,
+    FREE,
+    JOINT_DIMS,
+    PRISMATIC,
+    REVOLUTE,
+)
 
 
 class ModelError(ValueError):
@@ -55,7 +49,7 @@ class Model:
 
     Static fields:
         parents: (nbodies,) parent body index, -1 for the world.
-        joint_types: (nbodies,) one of ``JOINT_DIMS``.
+        joint_types: (nbodies,) names of ``jaxdyn.joint_types.JOINT_TYPES``.
         body_names: (nbodies,) names of the bodies (URDF links / MuJoCo bodies).
         joint_names_by_body: (nbodies,) name of the joint that moves each body.
         frame_names: (nframes,) every named frame, including links folded by fixed joints.

@@ -32,8 +32,9 @@ from . import compute, spatial, tree
 from .checks import check_state
 from .dynamics import body_motion
 from .inertial import symmetric3
-from .kinematics import joint_layout, parent_transforms, world_transforms
-from .model import FREE, Model
+from .joints import free_joints
+from .kinematics import dof_axes, reference_poses
+from .model import Model
 
 
 def _body_wrench(pi, a, v):
@@ -62,18 +63,14 @@ def regressor(model: Model, q, qd, qdd):
     """``Y`` (nv, 10 nbodies + 3 nv) (module notes); columns: body 0's 10 parameters, body
     1's, ..., then armature, viscous damping and Coulomb friction per dof."""
     q, qd, qdd = check_state(model, q=q, qd=qd, qdd=qdd)
-    layout = joint_layout(model)
     _, S, v, a = body_motion(model, q, qd, qdd)
-    dtype = v.dtype
-    Rw, pw = world_transforms(model, parent_transforms(model, q))
-    X_ref_body = (Rw, pw - pw[0])
+    X_ref_body, _ = reference_poses(model, q)
     Yb = jax.vmap(_body_regressor)(a, v)  # (nbodies, 6, 10), body frames
     to_ref = jax.vmap(jax.vmap(spatial.force_to_parent, in_axes=(None, 1), out_axes=1))
     Yw = to_ref(X_ref_body, Yb)  # (nbodies, 6, 10)
-    motion_ref = jax.vmap(jax.vmap(spatial.motion_to_parent, in_axes=(None, 1), out_axes=1))
-    Sw = motion_ref(X_ref_body, S).transpose(0, 2, 1).reshape(-1, 6)[layout.dof_flat]  # (nv, 6)
-    supports = jnp.asarray(tree.ancestor_mask(model)[layout.dof_body], dtype)  # (nv, nbodies)
-    Y_bodies = jnp.einsum("jk,ikl->jil", Sw, Yw) * supports[:, :, None]
+    s = dof_axes(model, X_ref_body, S)  # (nv, 6)
+    supports = jnp.asarray(tree.dof_support(model), v.dtype)  # (nv, nbodies)
+    Y_bodies = jnp.einsum("jk,ikl->jil", s, Yw) * supports[:, :, None]
     Y_bodies = Y_bodies.reshape(model.nv, 10 * model.nbodies)
     return jnp.concatenate([Y_bodies, _armature_columns(model, qd, qdd), jnp.diag(qd),
                             jnp.diag(jnp.sign(qd))], axis=1)
@@ -83,10 +80,8 @@ def _armature_columns(model: Model, qd, qdd):
     """(nv, nv): the regressor of the armature, ``diag(qdd + w x v)`` with ``w x v`` on each
     free joint's linear dofs (``dynamics.free_armature_forces``) and 0 elsewhere."""
     rate = qdd
-    for b, jt in enumerate(model.joint_types):
-        if jt == FREE:
-            o = model.v_offsets[b]
-            rate = rate.at[o + 3:o + 6].add(spatial.cross(qd[o:o + 3], qd[o + 3:o + 6]))
+    for _, _, sv in free_joints(model):
+        rate = rate.at[sv.start + 3:sv.stop].add(spatial.cross(qd[sv][:3], qd[sv][3:]))
     return jnp.diag(rate)
 
 

@@ -24,6 +24,7 @@ The choice is made here only (``default_strategy``), from the measurements in
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -33,6 +34,7 @@ import numpy as np
 from jax import lax
 
 from . import compute
+from .joints import joint_layout
 from .model import Model
 
 STRATEGIES = ("scan", "unrolled", "levels")
@@ -160,12 +162,38 @@ def backward_pass(model: Model, to_parent: Callable[[Any, Any], Any], inputs: An
 
 
 def ancestor_mask(model: Model) -> np.ndarray:
-    """(nbodies, nbodies) boolean ``A[i, j]``: body ``i`` is ``j`` or an ancestor of ``j``."""
-    nb = model.nbodies
+    """(nbodies, nbodies) boolean ``A[i, j]``: body ``i`` is ``j`` or an ancestor of ``j``
+    (read-only; cached per topology)."""
+    return _ancestor_mask(model.parents)
+
+
+@functools.lru_cache(maxsize=256)
+def _ancestor_mask(parents: tuple[int, ...]) -> np.ndarray:
+    nb = len(parents)
     A = np.eye(nb, dtype=bool)
     for j in range(nb):
-        k = model.parents[j]
+        k = parents[j]
         while k >= 0:
             A[k, j] = True
-            k = model.parents[k]
+            k = parents[k]
+    A.flags.writeable = False
     return A
+
+
+def subtree_sums(model: Model, values):
+    """``out[i] = sum of values[j]`` over body ``i``'s subtree (``i`` and its descendants):
+    one product with the static ancestor mask; ``values`` has a leading body axis."""
+    mask = jnp.asarray(ancestor_mask(model), values.dtype)
+    return jnp.einsum("ij,j...->i...", mask, values)
+
+
+def dof_support(model: Model) -> np.ndarray:
+    """(nv, nbodies) boolean ``A[k, i]``: dof ``k`` moves body ``i`` (its body is ``i`` or an
+    ancestor of ``i``)."""
+    return ancestor_mask(model)[joint_layout(model).dof_body]
+
+
+def dof_ancestry(model: Model) -> np.ndarray:
+    """(nv, nv) boolean ``A[k, l]``: dof ``k``'s body is dof ``l``'s body or an ancestor of
+    it (dof ``k`` moves what dof ``l`` moves)."""
+    return dof_support(model)[:, joint_layout(model).dof_body]
