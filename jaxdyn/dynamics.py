@@ -224,65 +224,29 @@ def forward_dynamics(model: Model, q, qd, tau, f_ext=None):
 
 
 def _forward_dynamics_general(model: Model, q, qd, tau, f_ext=None):
-    """ABA for any joint types, on padded 6 x W joint blocks (free joints apart)."""
+    """ABA for any joint types, on padded 6 x W joint blocks (free joints apart).
+
+    Free joints (always on root bodies) are solved apart, after pass 2, with their full 6x6
+    articulated inertia; every other body works at the width of the widest OTHER joint (1
+    for a floating-base robot with 1-dof joints) instead of 6.
+    """
     layout = joint_layout(model)
     X = motion_transforms(model, q)
     dtype = X.dtype
     S = motion_subspaces(model, layout).astype(dtype)
     I = body_inertias(model).astype(dtype)
-
-    # Pass 1 (root to leaves): twists v, velocity-product accelerations c, bias forces pA.
-    vJ = joint_twists(model, S, qd)
-    v = propagate_velocities(model, X, vJ)
-    c = jax.vmap(spatial.cross_motion)(v, vJ)
-    pA = jax.vmap(spatial.cross_force)(v, _bmv(I, v))
-    if f_ext is not None:
-        pA = pA - f_ext
+    c, pA = _aba_velocity_terms(model, X, S, I, qd, f_ext)
     tau_pad = layout.pad(tau.astype(dtype))
     # Padded (unused) columns get a unit pivot so that D stays invertible; their qdd is 0.
     pivot = layout.pad(model.armature.astype(dtype)) + jnp.asarray(~layout.column_mask, dtype)
-
-    # Free joints (always on root bodies) are solved apart, after pass 2, with their full 6x6
-    # articulated inertia; every other body works at the width of the widest OTHER joint
-    # (1 for a floating-base robot with 1-dof joints) instead of 6.
     free = np.array([jt == FREE for jt in model.joint_types])
     narrow = max([JOINT_DIMS[jt][1] for jt in model.joint_types if jt != FREE], default=1)
-    S_n, tau_n, pivot_n = S[:, :, :narrow], tau_pad[:, :narrow], pivot[:, :narrow]
-
-    def articulate(x, IA, pA_i):
-        """U = IA S, D^-1, u = tau - S^T pA, and the wrench passed to the parent."""
-        _, S_i, c_i, tau_i, pivot_i = x
-        U = _mm(IA, S_i)
-        Dinv = _inverse_spd(_mm(S_i.T, U) + jnp.diag(pivot_i))
-        u = tau_i - _mv(S_i.T, pA_i)
-        Ia = IA - _mm(_mm(U, Dinv), U.T)
-        pa = pA_i + _mv(Ia, c_i) + _mv(U, _mv(Dinv, u))
-        return U, Dinv, u, Ia, pa
-
-    def to_parent(x, IA_pA):
-        *_, Ia, pa = articulate(x, *IA_pA)
-        X_i = x[0]
-        return _mm(_mm(X_i.T, Ia), X_i), _mv(X_i.T, pa)
-
-    # Pass 2 (leaves to root): articulated inertias IA and bias forces pA. (A free body is a
-    # root: what it would pass on goes to the world and is dropped.)
-    inputs = (X, S_n, c, tau_n, pivot_n)
-    IA, pA = tree.backward_pass(model, to_parent, inputs, (I, pA))
-    U, Dinv, u, _, _ = jax.vmap(articulate)(inputs, IA, pA)
+    inputs = (X, S[:, :, :narrow], c, tau_pad[:, :narrow], pivot[:, :narrow])
+    IA, pA = tree.backward_pass(model, _aba_to_parent, inputs, (I, pA))
+    U, Dinv, u, _, _ = jax.vmap(_articulate)(inputs, IA, pA)
 
     a0 = _gravity_acceleration(model, None, dtype)
-    a_free = jnp.zeros((model.nbodies, 6), dtype)
-    qdd_free = jnp.zeros((model.nbodies, 6), dtype)
-    if free.any():
-        # S = identity: qdd = (IA + armature)^-1 (tau - pA - IA a'), a = a' + qdd, with
-        # a' = X a0 + c the acceleration the body would have with its joint locked.
-        fb = np.flatnonzero(free)
-        a_locked = _bmv(X[fb], jnp.broadcast_to(a0, (len(fb), 6))) + c[fb]
-        D = IA[fb] + jax.vmap(jnp.diag)(pivot[fb])
-        rhs = tau_pad[fb] - pA[fb] - _bmv(IA[fb], a_locked)
-        qf = jax.vmap(spatial.spd_solve)(D, rhs)
-        a_free = a_free.at[fb].set(a_locked + qf)
-        qdd_free = qdd_free.at[fb].set(qf)
+    a_free, qdd_free = _free_root_accelerations(model, free, X, c, IA, pA, tau_pad, pivot, a0)
 
     # Pass 3 (root to leaves): accelerations (free bodies take theirs from above).
     def accelerate(x, parent):
@@ -293,11 +257,58 @@ def _forward_dynamics_general(model: Model, q, qd, tau, f_ext=None):
         return a, qdd_i
 
     _, qdd = tree.forward_pass(
-        model, accelerate, (X, S_n, c, U, Dinv, u, jnp.asarray(free), a_free),
+        model, accelerate, (X, inputs[1], c, U, Dinv, u, jnp.asarray(free), a_free),
         (a0, jnp.zeros(narrow, dtype)))
     qdd = jnp.zeros((model.nbodies, layout.width), dtype).at[:, :narrow].set(qdd)
     qdd = jnp.where(free[:, None], qdd_free[:, :layout.width], qdd)
     return layout.unpad(qdd)
+
+
+def _aba_velocity_terms(model: Model, X, S, I, qd, f_ext):
+    """ABA's pass 1 (root to leaves): each body's velocity-product acceleration ``c = v x
+    vJ`` and bias force ``pA = v x* I v - f_ext`` (nbodies, 6)."""
+    vJ = joint_twists(model, S, qd)
+    v = propagate_velocities(model, X, vJ)
+    c = jax.vmap(spatial.cross_motion)(v, vJ)
+    pA = jax.vmap(spatial.cross_force)(v, _bmv(I, v))
+    return c, (pA if f_ext is None else pA - f_ext)
+
+
+def _articulate(x, IA, pA_i):
+    """One body of ABA's pass 2: ``U = IA S``, ``D^-1``, ``u = tau - S^T pA``, and the
+    articulated inertia and bias force ``Ia``, ``pa`` it passes on (its frame)."""
+    _, S_i, c_i, tau_i, pivot_i = x
+    U = _mm(IA, S_i)
+    Dinv = _inverse_spd(_mm(S_i.T, U) + jnp.diag(pivot_i))
+    u = tau_i - _mv(S_i.T, pA_i)
+    Ia = IA - _mm(_mm(U, Dinv), U.T)
+    pa = pA_i + _mv(Ia, c_i) + _mv(U, _mv(Dinv, u))
+    return U, Dinv, u, Ia, pa
+
+
+def _aba_to_parent(x, IA_pA):
+    """ABA's pass 2 step: ``Ia`` and ``pa`` carried to the parent's frame."""
+    *_, Ia, pa = _articulate(x, *IA_pA)
+    X_i = x[0]
+    return _mm(_mm(X_i.T, Ia), X_i), _mv(X_i.T, pa)
+
+
+def _free_root_accelerations(model: Model, free, X, c, IA, pA, tau_pad, pivot, a0):
+    """Free (root) bodies' spatial accelerations and joint accelerations (nbodies, 6) each
+    (zero for other bodies): with ``S = 1``, ``qdd = (IA + armature)^-1 (tau - pA - IA a')``
+    and ``a = a' + qdd``, ``a' = X a0 + c`` the acceleration with the joint locked. (What a
+    free root would pass on goes to the world and is dropped in pass 2.)"""
+    dtype = X.dtype
+    a_free = jnp.zeros((model.nbodies, 6), dtype)
+    qdd_free = jnp.zeros((model.nbodies, 6), dtype)
+    if not free.any():
+        return a_free, qdd_free
+    fb = np.flatnonzero(free)
+    a_locked = _bmv(X[fb], jnp.broadcast_to(a0, (len(fb), 6))) + c[fb]
+    D = IA[fb] + jax.vmap(jnp.diag)(pivot[fb])
+    rhs = tau_pad[fb] - pA[fb] - _bmv(IA[fb], a_locked)
+    qf = jax.vmap(spatial.spd_solve)(D, rhs)
+    return a_free.at[fb].set(a_locked + qf), qdd_free.at[fb].set(qf)
 
 
 def _inverse_spd(D):
