@@ -199,46 +199,15 @@ def time_python(fn, repeats: int) -> float:
 # ---- MJX ------------------------------------------------------------------------------------
 
 
-def mujoco_states(model, mj, states):
-    """jaxdyn states in MuJoCo's coordinates, vectorised over the batch (``tests/reference.py``'s
-    ``MujocoMap`` per joint): free joints get qvel = [R v; w], qacc = [R (dv + w x v); dw],
-    qfrc = [R f; tau]; other joints are a reordering."""
-    import mujoco
-
-    q, qd, qdd, tau = (np.asarray(x, np.float64) for x in states)
-    n = len(q)
-    qpos, qvel, qacc, qfrc = (np.zeros((n, k)) for k in (mj.nq, mj.nv, mj.nv, mj.nv))
-    for i, name in enumerate(model.joint_names):
-        jid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, name)
-        qa, va = int(mj.jnt_qposadr[jid]), int(mj.jnt_dofadr[jid])
-        sq, sv = model.q_slice(i), model.v_slice(i)
-        nq_i, nv_i = sq.stop - sq.start, sv.stop - sv.start
-        qpos[:, qa:qa + nq_i] = q[:, sq]
-        if model.joint_types[i] != "free":
-            for dst, src in ((qvel, qd), (qacc, qdd), (qfrc, tau)):
-                dst[:, va:va + nv_i] = src[:, sv]
-            continue
-        R = np.asarray(jax.vmap(jaxdyn.spatial.quat_to_matrix)(q[:, sq][:, 3:7]))
-        w, v = qd[:, sv][:, :3], qd[:, sv][:, 3:]
-        dw, dv = qdd[:, sv][:, :3], qdd[:, sv][:, 3:]
-        rot = lambda x, R=R: np.einsum("bij,bj->bi", R, x)  # noqa: E731
-        qvel[:, va:va + 3], qvel[:, va + 3:va + 6] = rot(v), w
-        qacc[:, va:va + 3], qacc[:, va + 3:va + 6] = rot(dv + np.cross(w, v)), dw
-        qfrc[:, va:va + 3], qfrc[:, va + 3:va + 6] = rot(tau[:, sv][:, 3:]), tau[:, sv][:, :3]
-    return qpos, qvel, qacc, qfrc
-
-
 def mjx_setup(model, states, dtype):
     """(mjx module, mjx model, batched MJX state args) of ``to_mjcf(model)`` with constraints
-    and passive forces disabled."""
-    import mujoco
+    and passive forces disabled; the states converted by ``jaxdyn.io.mujoco_state``."""
     from mujoco import mjx
 
-    sys.path.insert(0, os.path.join(ROOT, os.pardir, "tests"))
-    from reference import disable_constraints_and_passive
+    from jaxdyn.io.mujoco_state import MujocoMap, rigid_body_mj_model
 
-    mj = disable_constraints_and_passive(mujoco.MjModel.from_xml_string(jaxdyn.to_mjcf(model)))
-    args = mujoco_states(model, mj, states)
+    mj = rigid_body_mj_model(model)
+    args = MujocoMap(model, mj).state(*states)
     with jax.enable_x64(np.dtype(dtype) == np.float64):
         mx = mjx.put_model(mj)
     return mjx, mx, [jnp.asarray(x, dtype) for x in args]

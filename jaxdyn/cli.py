@@ -108,81 +108,144 @@ def _progress(text: str, final: bool = False, start: bool = False) -> None:
         print(text, flush=True)
 
 
-def _demo(args) -> int:
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-
+def _demo_kernels() -> dict:
+    """The demo's kernels by name, each a function of (model, q, qd, qdd, tau)."""
     import jaxdyn
-    from jaxdyn.robots.panda import panda
 
-    t_start = time.perf_counter()
-    model = panda()  # JAX's default dtype: float32 unless x64 is enabled
-    dtype = np.dtype(model.dtype)
-    n, nv = args.batch, model.nv
-    chunk = min(args.chunk, n)
-    n_chunks = math.ceil(n / chunk)
-    n_pad = n_chunks * chunk  # every call has the same shape: one compile per kernel
-    dev = jax.devices()[0]
-    where = (f"CPU ({os.cpu_count()} cores)" if dev.platform == "cpu"
-             else f"{dev.platform.upper()} ({dev.device_kind})")
-    print(f"jaxdyn {jaxdyn.__version__} demo: Franka Panda (7 dof), {n} random states, "
-          f"{dtype.name}, on {where}")
-
-    # Random states: q uniform within the joint limits, qd, qdd, tau standard normal.
-    kq, kv, ka, kt = jax.random.split(jax.random.PRNGKey(args.seed), 4)
-    sample_q = jax.jit(jax.vmap(jaxdyn.random_configuration, in_axes=(None, 0)))
-    q = sample_q(model, jax.random.split(kq, n_pad))
-    qd, qdd, tau = (jax.random.normal(k, (n_pad, nv), dtype) for k in (kv, ka, kt))
-    chunks = [tuple(x[c * chunk:(c + 1) * chunk] for x in (q, qd, qdd, tau))
-              for c in range(n_chunks)]
-    jax.block_until_ready(chunks)
-
-    kernels = {
+    return {
         "inverse_dynamics": lambda m, q, qd, qdd, tau: jaxdyn.inverse_dynamics(m, q, qd, qdd),
         "mass_matrix": lambda m, q, qd, qdd, tau: jaxdyn.mass_matrix(m, q),
         "forward_dynamics": lambda m, q, qd, qdd, tau: jaxdyn.forward_dynamics(m, q, qd, tau),
     }
+
+
+def _demo(args) -> int:
+    """``demo``: time the kernels on a batch of random states, check them against each other
+    and, on a sample, against MuJoCo C and MJX; print the table."""
+    import numpy as np
+
+    from jaxdyn.robots.panda import panda
+
+    t_start = time.perf_counter()
+    model = panda()  # JAX's default dtype: float32 unless x64 is enabled
+    n = args.batch
+    chunk = min(args.chunk, n)
+    n_pad = math.ceil(n / chunk) * chunk  # every call has the same shape: one compile per kernel
+    _print_demo_header(model, n)
+    states, chunks = _demo_states(model, args.seed, n_pad, chunk)
+    rows, results = _time_kernels(model, chunks, n)
+
+    state = [np.asarray(x[:n], dtype=np.float64) for x in states]
+    consistency = _self_consistency(results, state)
+    m = min(SAMPLE, n)
+    notes = []
+    errors = _reference_errors(model, results, state, m, with_mjx=not args.no_mjx, notes=notes)
+    _print_demo_report(rows, errors, n=n, n_pad=n_pad, m=m, dtype=np.dtype(model.dtype).name,
+                       consistency=consistency, notes=notes)
+    print(f"total demo time: {time.perf_counter() - t_start:.1f} s")
+    return 0
+
+
+def _print_demo_header(model, n: int) -> None:
+    """The demo's first line: version, robot, batch, dtype and device."""
+    import jax
+    import numpy as np
+
+    import jaxdyn
+
+    dev = jax.devices()[0]
+    where = (f"CPU ({os.cpu_count()} cores)" if dev.platform == "cpu"
+             else f"{dev.platform.upper()} ({dev.device_kind})")
+    print(f"jaxdyn {jaxdyn.__version__} demo: Franka Panda (7 dof), {n} random states, "
+          f"{np.dtype(model.dtype).name}, on {where}")
+
+
+def _demo_states(model, seed: int, n_pad: int, chunk: int):
+    """``n_pad`` random states in the model's dtype, q uniform within the joint limits, qd, qdd,
+    tau standard normal: ``((q, qd, qdd, tau), chunks of chunk states each)``."""
+    import jax
+
+    import jaxdyn
+
+    kq, kv, ka, kt = jax.random.split(jax.random.PRNGKey(seed), 4)
+    sample_q = jax.jit(jax.vmap(jaxdyn.random_configuration, in_axes=(None, 0)))
+    q = sample_q(model, jax.random.split(kq, n_pad))
+    qd, qdd, tau = (jax.random.normal(k, (n_pad, model.nv), model.dtype) for k in (kv, ka, kt))
+    chunks = [tuple(x[c * chunk:(c + 1) * chunk] for x in (q, qd, qdd, tau))
+              for c in range(n_pad // chunk)]
+    jax.block_until_ready(chunks)
+    return (q, qd, qdd, tau), chunks
+
+
+def _time_kernels(model, chunks, n: int):
+    """Compile and run every demo kernel on all chunks: ``(rows, results)``, rows by kernel
+    name ``[compile s, run s, µs per state]``, results the first ``n`` outputs in float64."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    kernels = _demo_kernels()
+    n_chunks, chunk = len(chunks), len(chunks[0][0])
     rows, results = {}, {}
     print(f"Each kernel is compiled once for a chunk of {chunk} states (jax.jit(jax.vmap(f))), "
           f"then run on {n_chunks} chunk(s).")
     for k, (name, f) in enumerate(kernels.items(), 1):
-        tag = f"[{k}/{len(kernels)}] {name}"
-        _progress(f"{tag}: compiling ...", start=True)
-        t0 = time.perf_counter()
-        exe = jax.jit(jax.vmap(f, in_axes=(None, 0, 0, 0, 0))).lower(model, *chunks[0]).compile()
-        t_compile = time.perf_counter() - t0
-        jax.block_until_ready(exe(model, *chunks[0]))  # warm-up call, not timed
-        outs = []
-        t0 = time.perf_counter()
-        for c, args_c in enumerate(chunks):
-            outs.append(jax.block_until_ready(exe(model, *args_c)))
-            _progress(f"{tag}: compiled in {t_compile:.1f} s, running chunk {c + 1}/{n_chunks}")
-        t_run = time.perf_counter() - t0
-        _progress(f"{tag}: compiled in {t_compile:.1f} s, {n_pad} states in {t_run:.3f} s",
-                  final=True)
+        t_compile, t_run, outs = _time_kernel(f"[{k}/{len(kernels)}] {name}", model, f, chunks)
         results[name] = np.asarray(jnp.concatenate(outs)[:n], dtype=np.float64)
-        rows[name] = [t_compile, t_run, 1e6 * t_run / n_pad]
+        rows[name] = [t_compile, t_run, 1e6 * t_run / (n_chunks * chunk)]
+    return rows, results
 
-    # The three kernels agree with each other on every state, no reference needed:
-    # ID = M qdd + h and M FD + h = tau, so M (FD - qdd) = tau - ID.
-    state = [np.asarray(x[:n], dtype=np.float64) for x in (q, qd, qdd, tau)]
+
+def _time_kernel(tag: str, model, f, chunks):
+    """``jax.jit(jax.vmap(f))`` compiled for one chunk, warmed up, then run on every chunk:
+    ``(compile s, run s, outputs per chunk)``, with progress lines."""
+    import jax
+
+    n_chunks = len(chunks)
+    _progress(f"{tag}: compiling ...", start=True)
+    t0 = time.perf_counter()
+    exe = jax.jit(jax.vmap(f, in_axes=(None, 0, 0, 0, 0))).lower(model, *chunks[0]).compile()
+    t_compile = time.perf_counter() - t0
+    jax.block_until_ready(exe(model, *chunks[0]))  # warm-up call, not timed
+    outs = []
+    t0 = time.perf_counter()
+    for c, args_c in enumerate(chunks):
+        outs.append(jax.block_until_ready(exe(model, *args_c)))
+        _progress(f"{tag}: compiled in {t_compile:.1f} s, running chunk {c + 1}/{n_chunks}")
+    t_run = time.perf_counter() - t0
+    _progress(f"{tag}: compiled in {t_compile:.1f} s, {n_chunks * len(chunks[0][0])} states in "
+              f"{t_run:.3f} s", final=True)
+    return t_compile, t_run, outs
+
+
+def _self_consistency(results, state) -> float:
+    """How well the three kernels agree with each other on every state, no reference needed:
+    ID = M qdd + h and M FD + h = tau, so M (FD - qdd) = tau - ID (largest relative error)."""
+    import numpy as np
+
     lhs = np.einsum("bij,bj->bi", results["mass_matrix"], results["forward_dynamics"] - state[2])
     rhs = state[3] - results["inverse_dynamics"]
-    consistency = float(np.max(np.abs(lhs - rhs).max(1) / np.abs(rhs).max(1)))
+    return float(np.max(np.abs(lhs - rhs).max(1) / np.abs(rhs).max(1)))
 
-    m = min(SAMPLE, n)
-    ours = {name: r[:m] for name, r in results.items()}
+
+def _reference_errors(model, results, state, m: int, with_mjx: bool, notes: list) -> dict:
+    """Per reference ("mjx", "mujoco") and kernel, the largest relative error of jaxdyn's
+    results on the first ``m`` states (max over states of max|jaxdyn - ref| / max|ref|);
+    references that could not run are left out (``notes`` says why)."""
+    import numpy as np
+
     sample = [x[:m] for x in state]
     errors = {"mjx": {}, "mujoco": {}}
-    notes = []
-    refs = _mujoco_references(model, sample, with_mjx=not args.no_mjx, notes=notes)
+    refs = _mujoco_references(model, sample, with_mjx=with_mjx, notes=notes)
     for which, ref in refs.items():
-        for name in kernels:
-            a = ours[name].reshape(m, -1)
+        for name, r in results.items():
+            a = r[:m].reshape(m, -1)
             b = ref[name].reshape(m, -1)
             errors[which][name] = float(np.max(np.abs(a - b).max(1) / np.abs(b).max(1)))
+    return errors
 
+
+def _print_demo_report(rows, errors, *, n, n_pad, m, dtype, consistency, notes) -> None:
+    """The demo's table of times and errors, and the lines that explain it."""
     print()
     header = ["kernel", "batch", "compile s", "run s", "per state µs",
               "max rel. error vs MJX", "vs MuJoCo C (f64)"]
@@ -196,13 +259,11 @@ def _demo(args) -> int:
     print(f"run s: all {n_pad} states once compiled (after one untimed warm-up call); "
           "per state µs = run s / states.")
     print(f"errors: on {m} states, max over states of max|jaxdyn - ref| / max|ref| "
-          f"(jaxdyn in {dtype.name}).")
+          f"(jaxdyn in {dtype}).")
     print(f"self-consistency on all {n} states: M (FD - qdd) = tau - ID holds to a relative "
           f"{consistency:.1e}.")
     for line in notes:
         print(line)
-    print(f"total demo time: {time.perf_counter() - t_start:.1f} s")
-    return 0
 
 
 def _fmt_err(e) -> str:
@@ -224,53 +285,28 @@ def _print_table(header, rows, align: str) -> None:
 
 
 def _mujoco_references(model, sample, with_mjx: bool, notes: list) -> dict:
-    """ID, M and FD of MuJoCo C (float64) and MJX on the sample states, in jaxdyn's order.
+    """ID, M, bias and FD of MuJoCo C (float64) and MJX (ID, M, FD) on the sample states, in
+    jaxdyn's conventions (``jaxdyn.io.mujoco_state``).
 
     Returns ``{"mujoco": {...}, "mjx": {...}}`` with the references that could be computed;
     why any is missing goes into ``notes``.
     """
-    import numpy as np
-
     try:
-        import mujoco
+        import mujoco  # noqa: F401 - is it installed?
     except ImportError:
         notes.append("MuJoCo is not installed (pip install mujoco mujoco-mjx): "
                      "skipped the comparison with MuJoCo and MJX.")
         return {}
     try:
-        from jaxdyn.io.mujoco import to_mjcf
+        from jaxdyn.io.mujoco_state import MujocoMap, mujoco_dynamics, rigid_body_mj_model
     except ImportError:
         notes.append("jaxdyn.io.mujoco.to_mjcf is not available: skipped the comparison "
                      "with MuJoCo and MJX.")
         return {}
 
-    mj = mujoco.MjModel.from_xml_string(to_mjcf(model))
-    # Rigid-body terms only: no contacts, limits, springs or dampers.
-    bits = mujoco.mjtDisableBit
-    for bit in (bits.mjDSBL_CONSTRAINT, bits.mjDSBL_SPRING, bits.mjDSBL_DAMPER):
-        mj.opt.disableflags |= int(bit)
-    # The Panda's joints are all hinges: MuJoCo's qpos/qvel/qacc are jaxdyn's q/qd/qdd, up
-    # to the order of the dofs, matched here by joint name.
-    dof = np.array([mj.jnt_dofadr[mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, name)]
-                    for name in model.joint_names])
-    q, qd, qdd, tau = sample
-    m, nv = q.shape[0], model.nv
-
-    out = {}
-    ref = {"inverse_dynamics": np.zeros((m, nv)), "mass_matrix": np.zeros((m, nv, nv)),
-           "forward_dynamics": np.zeros((m, nv))}
-    d = mujoco.MjData(mj)
-    for s in range(m):
-        d.qpos[dof], d.qvel[dof], d.qacc[dof] = q[s], qd[s], qdd[s]
-        mujoco.mj_inverse(mj, d)
-        ref["inverse_dynamics"][s] = d.qfrc_inverse[dof]
-        ref["mass_matrix"][s] = _mj_full_m(mujoco, mj, d)[np.ix_(dof, dof)]
-        d.qfrc_applied[:] = 0
-        d.qfrc_applied[dof] = tau[s]
-        mujoco.mj_forward(mj, d)
-        ref["forward_dynamics"][s] = d.qacc[dof]
-    out["mujoco"] = ref
-
+    # Rigid-body terms only: no contacts, limits, springs or dampers; dofs matched by name.
+    mm = MujocoMap(model, rigid_body_mj_model(model))
+    out = {"mujoco": mujoco_dynamics(mm, *sample)}
     if not with_mjx:
         notes.append("--no-mjx: skipped the comparison with MJX.")
         return out
@@ -281,56 +317,46 @@ def _mujoco_references(model, sample, with_mjx: bool, notes: list) -> dict:
         notes.append("MuJoCo MJX is not installed (pip install mujoco-mjx): "
                      "skipped the comparison with MJX.")
         return out
+    out["mjx"] = _mjx_reference(mjx, mm, sample)
+    return out
 
+
+def _mjx_reference(mjx, mm, sample) -> dict:
+    """MJX's ID, M and FD on the sample states (``mm``: a ``MujocoMap``), in MJX's default
+    dtype, converted to jaxdyn's conventions in float64."""
     import jax
     import jax.numpy as jnp
+    import numpy as np
 
     try:
-        mx, d0 = mjx.put_model(mj, impl="jax"), None
+        mx = mjx.put_model(mm.mj_model, impl="jax")
         d0 = mjx.make_data(mx, impl="jax")
     except TypeError:  # MJX before its `impl` argument
-        mx = mjx.put_model(mj)
+        mx = mjx.put_model(mm.mj_model)
         d0 = mjx.make_data(mx)
     dtype = d0.qpos.dtype
-    dof_j = jnp.asarray(dof)
 
-    def mjx_all(q, qd, qdd, tau):
-        def put(x):
-            return jnp.zeros(nv, dtype).at[dof_j].set(x.astype(dtype))
-
-        di = mjx.inverse(mx, d0.replace(qpos=put(q), qvel=put(qd), qacc=put(qdd)))
-        df = mjx.forward(mx, d0.replace(qpos=put(q), qvel=put(qd), qfrc_applied=put(tau)))
-        M = mjx.full_m(mx, di)
-        return di.qfrc_inverse[dof_j], M[dof_j][:, dof_j], df.qacc[dof_j]
+    def mjx_all(qpos, qvel, qacc, qfrc):
+        di = mjx.inverse(mx, d0.replace(qpos=qpos, qvel=qvel, qacc=qacc))
+        df = mjx.forward(mx, d0.replace(qpos=qpos, qvel=qvel, qfrc_applied=qfrc))
+        return di.qfrc_inverse, mjx.full_m(mx, di), df.qacc
 
     # Compiled for one state and called per state: on a CPU this compiles about 2x faster
     # than jit(vmap(...)) of MJX and runs as fast for a small sample.
     _progress("MJX reference: compiling mjx.inverse + mjx.forward for one state "
               "(about 20-60 s on a CPU) ...", start=True)
     t0 = time.perf_counter()
-    sample32 = [jnp.asarray(x, dtype) for x in sample]
-    exe = jax.jit(mjx_all).lower(*(x[0] for x in sample32)).compile()
+    mj_sample = [jnp.asarray(x, dtype) for x in mm.state(*sample)]
+    exe = jax.jit(mjx_all).lower(*(x[0] for x in mj_sample)).compile()
     t_compile = time.perf_counter() - t0
-    res = [exe(*(x[s] for x in sample32)) for s in range(m)]
+    m = len(sample[0])
+    res = [exe(*(x[s] for x in mj_sample)) for s in range(m)]
     jax.block_until_ready(res)
     t_run = time.perf_counter() - t0 - t_compile
     _progress(f"MJX reference: compiled in {t_compile:.1f} s, {m} states in {t_run:.2f} s "
               f"({np.dtype(dtype).name})", final=True)
-    out["mjx"] = {name: np.stack([np.asarray(r[k], np.float64) for r in res])
-                  for k, name in enumerate(("inverse_dynamics", "mass_matrix",
-                                            "forward_dynamics"))}
-    return out
-
-
-def _mj_full_m(mujoco, mj, d):
-    import numpy as np
-
-    M = np.zeros((mj.nv, mj.nv))
-    try:
-        mujoco.mj_fullM(mj, d, M)  # MuJoCo >= 3.5 / 4: (m, d, dst)
-    except TypeError:
-        mujoco.mj_fullM(mj, M, d.qM)  # older: (m, dst, qM)
-    return M
+    inv, M, acc = (np.stack([np.asarray(r[k], np.float64) for r in res]) for k in range(3))
+    return mm.dynamics(sample[0], sample[1], qfrc_inverse=inv, M=M, qacc=acc)
 
 
 # --------------------------------------------------------------------------------------------

@@ -8,6 +8,7 @@ Conventions that differ, per joint, matched by joint NAME (dof orders may differ
   So qvel = T qd with T = [[0, R], [I, 0]], and qacc = T qdd + [R (w x v); 0].
   Generalised forces and M transform with T^T (power is invariant).
 * MuJoCo ball: same as jaxdyn (quat wxyz; angular velocity in the child frame).
+  (These MuJoCo conversions live in ``jaxdyn.io.mujoco_state``.)
 * Pinocchio free flyer: q = [pos, quat xyzw], v = [linear; angular], both in the body frame,
   spatial-acceleration convention (as jaxdyn). Ball: quat xyzw.
 """
@@ -20,6 +21,11 @@ import sysconfig
 import numpy as np
 
 import jaxdyn
+from jaxdyn.io.mujoco_state import (
+    MujocoMap,
+    disable_constraints_and_passive,
+    mujoco_dynamics,
+)
 
 
 def erd_path(relative: str) -> str:
@@ -39,95 +45,8 @@ def jaxdyn_quantities(model, q, qd, qdd, tau):
     }
 
 
-def quat_to_matrix(quat):
-    w, x, y, z = np.asarray(quat, float) / np.linalg.norm(quat)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
-
-
 # --------------------------------------------------------------------------------------------
-# MuJoCo
-
-
-class MujocoMap:
-    """Index maps between a jaxdyn model and an MjModel of the same robot (joint names)."""
-
-    def __init__(self, model: jaxdyn.Model, mj_model):
-        import mujoco
-
-        self.model = model
-        self.nq, self.nv = mj_model.nq, mj_model.nv
-        assert (self.nq, self.nv) == (model.nq, model.nv), (
-            f"nq/nv differ: jaxdyn {model.nq}/{model.nv}, MuJoCo {mj_model.nq}/{mj_model.nv}")
-        self.joints = []
-        for i, name in enumerate(model.joint_names):
-            jid = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_JOINT, name)
-            assert jid >= 0, f"MuJoCo model has no joint {name!r}"
-            self.joints.append((i, int(mj_model.jnt_qposadr[jid]), int(mj_model.jnt_dofadr[jid])))
-
-    def T(self, q):
-        """(nv, nv) with qvel_mj = T @ qd_jaxdyn."""
-        q = np.asarray(q, float)
-        T = np.zeros((self.nv, self.nv))
-        for i, _, va in self.joints:
-            sv = self.model.v_slice(i)
-            n = sv.stop - sv.start
-            if self.model.joint_types[i] == "free":
-                R = quat_to_matrix(q[self.model.q_slice(i)][3:7])
-                T[va:va + 3, sv.start + 3:sv.stop] = R
-                T[va + 3:va + 6, sv.start:sv.start + 3] = np.eye(3)
-            else:
-                T[va:va + n, sv] = np.eye(n)
-        return T
-
-    def qpos(self, q):
-        q = np.asarray(q, float)
-        out = np.zeros(self.nq)
-        for i, qa, _ in self.joints:
-            sq = self.model.q_slice(i)
-            out[qa:qa + sq.stop - sq.start] = q[sq]
-        return out
-
-    def qvel(self, q, qd):
-        return self.T(q) @ np.asarray(qd, float)
-
-    def qacc(self, q, qd, qdd):
-        """MuJoCo qacc of a jaxdyn (q, qd, qdd)."""
-        q, qd = np.asarray(q, float), np.asarray(qd, float)
-        out = self.T(q) @ np.asarray(qdd, float)
-        for i, _, va in self.joints:
-            if self.model.joint_types[i] == "free":
-                sv = self.model.v_slice(i)
-                w, v = qd[sv][:3], qd[sv][3:]
-                R = quat_to_matrix(q[self.model.q_slice(i)][3:7])
-                out[va:va + 3] += R @ np.cross(w, v)
-        return out
-
-    def qdd_from_qacc(self, q, qd, qacc):
-        """jaxdyn qdd of a MuJoCo qacc (inverse of ``qacc``)."""
-        zero = self.qacc(q, qd, np.zeros(self.nv))
-        return np.linalg.solve(self.T(q), np.asarray(qacc, float) - zero)
-
-    def force(self, q, qfrc):
-        """jaxdyn generalised force (nv,) of a MuJoCo one."""
-        return self.T(q).T @ np.asarray(qfrc, float)
-
-    def matrix(self, q, M_mj):
-        T = self.T(q)
-        return T.T @ np.asarray(M_mj, float) @ T
-
-
-def disable_constraints_and_passive(mj_model):
-    """Turn off contacts, limits, friction loss and passive forces (in place)."""
-    import mujoco
-
-    bits = mujoco.mjtDisableBit
-    for bit in (bits.mjDSBL_CONSTRAINT, bits.mjDSBL_SPRING, bits.mjDSBL_DAMPER):
-        mj_model.opt.disableflags |= int(bit)
-    return mj_model
+# MuJoCo: the conversions are the package's (jaxdyn.io.mujoco_state), named here as before.
 
 
 def mujoco_reference(mj_model, model: jaxdyn.Model, q, qd, qdd, tau):
@@ -136,26 +55,8 @@ def mujoco_reference(mj_model, model: jaxdyn.Model, q, qd, qdd, tau):
     Constraints and passive forces are disabled in ``mj_model`` (in place) so that the
     rigid-body terms compare directly.
     """
-    import mujoco
-
     disable_constraints_and_passive(mj_model)
-    mm = MujocoMap(model, mj_model)
-    d = mujoco.MjData(mj_model)
-    d.qpos[:] = mm.qpos(q)
-    d.qvel[:] = mm.qvel(q, qd)
-    d.qacc[:] = mm.qacc(q, qd, qdd)
-    mujoco.mj_inverse(mj_model, d)
-    tau_id = mm.force(q, d.qfrc_inverse)
-    M = np.zeros((mm.nv, mm.nv))
-    mujoco.mj_fullM(mj_model, d, M)
-    # qfrc_bias is the bias at MuJoCo's qacc = 0; jaxdyn's h is at qdd = 0, which for a free
-    # joint is qacc = [R (w x v); 0].
-    bias = mm.force(q, d.qfrc_bias + M @ mm.qacc(q, qd, np.zeros(mm.nv)))
-    d.qfrc_applied[:] = np.linalg.solve(mm.T(q).T, np.asarray(tau, float))
-    mujoco.mj_forward(mj_model, d)
-    fd = mm.qdd_from_qacc(q, qd, d.qacc)
-    return {"inverse_dynamics": tau_id, "mass_matrix": mm.matrix(q, M), "bias_forces": bias,
-            "forward_dynamics": fd}
+    return mujoco_dynamics(MujocoMap(model, mj_model), q, qd, qdd, tau)
 
 
 # --------------------------------------------------------------------------------------------

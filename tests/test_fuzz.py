@@ -208,6 +208,6 @@ def test_random_parameters_mjx(name, parents, joint_types):
         out = _kernels(model, q, qd, qdd, tau)
         assert _rel(out["inverse_dynamics"], mm.force(q, np.asarray(inv))) <= 1e-9
         assert _rel(out["mass_matrix"], mm.matrix(q, np.asarray(M))) <= 1e-9
-        assert _rel(out["forward_dynamics"], mm.qdd_from_qacc(q, qd, np.asarray(qacc))) <= 1e-9
+        assert _rel(out["forward_dynamics"], mm.qdd(q, qd, np.asarray(qacc))) <= 1e-9
 
     check()

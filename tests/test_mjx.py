@@ -96,7 +96,7 @@ def test_jaxdyn_matches_mjx(case, dtype):
             # qfrc_bias is h at qacc = 0; jaxdyn's h is at qdd = 0 (qacc != 0 for free joints).
             "bias_forces": mm.force(q[k], bias[k] + M[k] @ mm.qacc(q[k], qd[k],
                                                                   np.zeros(model.nv))),
-            "forward_dynamics": mm.qdd_from_qacc(q[k], qd[k], acc[k]),
+            "forward_dynamics": mm.qdd(q[k], qd[k], acc[k]),
         }
         for what, expected in ref.items():
             err = assert_close(ours[what][k], expected, dtype, rtol=RTOL[np.dtype(dtype).type],

@@ -208,7 +208,7 @@ def _mujoco_with_wrenches(mj_model, model, q, qd, qdd, tau, f_ext):
     d.qfrc_applied[:] = np.linalg.solve(mm.T(q).T, tau)
     mujoco.mj_forward(mj_model, d)
     return {"inverse_dynamics_ext": tau_id,
-            "forward_dynamics_ext": mm.qdd_from_qacc(q, qd, d.qacc)}
+            "forward_dynamics_ext": mm.qdd(q, qd, d.qacc)}
 
 
 def _compare_dynamics(mj_model, model, out, states, dtype, label, f_ext=True):

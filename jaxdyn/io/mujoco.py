@@ -47,7 +47,7 @@ jaxdyn accepts and MuJoCo rejects) are a ``ModelError``; violations at round-off
   exactly MuJoCo's ``qpos``. Ball and free joints use ``qpos`` directly in MuJoCo too.
 * A free joint must be the only joint of a top-level body; its ``q`` is MuJoCo's ``qpos``
   (position, quaternion wxyz) and its ``qd`` is jaxdyn's body twist (see
-  ``tests/reference.py`` for the map to MuJoCo's ``qvel``).
+  ``jaxdyn.io.mujoco_state`` for the map to MuJoCo's ``qvel``).
 * Hinges limited in MuJoCo become ``revolute`` joints with those limits, unlimited ones
   ``revolute`` joints without limits (MuJoCo has no separate continuous joint).
 * ``dof_armature`` and ``dof_damping`` are kept per dof. A free joint's three translational
@@ -102,13 +102,19 @@ def _vec(xs) -> str:
     return " ".join(_num(x) for x in np.asarray(xs, dtype=float).ravel())
 
 
-def _quat_to_matrix(q) -> np.ndarray:
-    w, x, y, z = np.asarray(q, float) / np.linalg.norm(q)
-    return np.array([
+def quat_to_rotation(quat) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) of quaternions (..., 4), wxyz, normalised here (NumPy,
+    float64; any leading batch axes)."""
+    q = np.asarray(quat, float)
+    # One quaternion: normalised exactly as before batches were allowed (same rounding).
+    n = np.linalg.norm(q) if q.ndim == 1 else np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q / n, -1, 0)
+    rows = [
         [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
         [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    ]
+    return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
 
 
 def _axis_angle(axis, angle) -> np.ndarray:
@@ -334,10 +340,10 @@ def from_mujoco(mj_model, dtype=None, *, source: str | None = None) -> Model:
     for b in range(1, m.nbody):
         bname = body_names[b]
         parent = int(m.body_parentid[b])
-        X_pb = (_quat_to_matrix(m.body_quat[b]), np.array(m.body_pos[b], float))
+        X_pb = (quat_to_rotation(m.body_quat[b]), np.array(m.body_pos[b], float))
         X_base = _compose(residual[parent], X_pb)  # F_0 (before joints) in the parent's G
         com_F = np.array(m.body_ipos[b], float)
-        Ri = _quat_to_matrix(m.body_iquat[b])
+        Ri = quat_to_rotation(m.body_iquat[b])
         I_F = Ri @ np.diag(np.array(m.body_inertia[b], float)) @ Ri.T
         mass = float(m.body_mass[b])
         parent_name = attach[parent]
@@ -424,7 +430,7 @@ def from_mujoco(mj_model, dtype=None, *, source: str | None = None) -> Model:
 
     for s in range(m.nsite):
         sb = int(m.site_bodyid[s])
-        X = _compose(residual[sb], (_quat_to_matrix(m.site_quat[s]),
+        X = _compose(residual[sb], (quat_to_rotation(m.site_quat[s]),
                                     np.array(m.site_pos[s], float)))
         builder.add_frame(_name(m, obj.mjOBJ_SITE, s, f"site{s}"), attach[sb],
                           xyz=X[1], rotation=X[0])
