@@ -119,6 +119,21 @@ class ModelBuilder:
         """
         joint_name = joint_name or f"{name}_joint"
         who = f"body {name!r} (joint {joint_name!r})"
+        parent_index = self._check_joint(name, who, joint, parent)
+        axis_a = self._joint_axis(who, joint, axis)
+        R, p = self._placement(who, joint, xyz, rpy, rotation)
+        mass, com_a, I = self._inertial(who, mass, com, inertia)
+        self._check_dofs(who, armature, damping, lower, upper)
+        self._index[name] = len(self._bodies)
+        self._bodies.append(
+            _Body(name, parent_index, joint, joint_name, axis_a, R, p, mass, com_a, I,
+                  float(armature), float(damping), float(lower), float(upper))
+        )
+        return self
+
+    def _check_joint(self, name: str, who: str, joint: str, parent: str | None) -> int:
+        """Check the new body's name, joint type and parent; return the parent's index (-1:
+        the world)."""
         if name in self._index:
             self._fail(f"duplicate body name {name!r}")
         if joint not in JOINT_DIMS and joint != FIXED:
@@ -134,39 +149,52 @@ class ModelBuilder:
             self._fail(f"{who}: parent {parent!r} is not a body added before it")
         if joint == FREE and parent_index != -1:
             self._fail(f"{who}: a free joint must attach to the world, not to {parent!r}")
+        return parent_index
 
-        def vec(x, shape, what):
-            a = np.asarray(x, dtype=float)
-            if a.shape != shape:
-                self._fail(f"{who}: {what} must have shape {shape}, got {a.shape}")
-            if not np.all(np.isfinite(a)):
-                self._fail(f"{who}: {what} holds a non-finite value: {a.tolist()}")
-            return a
+    def _vec(self, who: str, x, shape, what: str) -> np.ndarray:
+        """``x`` as a float array of ``shape`` with finite values, or a ``ModelError``."""
+        a = np.asarray(x, dtype=float)
+        if a.shape != shape:
+            self._fail(f"{who}: {what} must have shape {shape}, got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            self._fail(f"{who}: {what} holds a non-finite value: {a.tolist()}")
+        return a
 
-        axis_a = vec(axis, (3,), "axis")
+    def _joint_axis(self, who: str, joint: str, axis) -> np.ndarray:
+        """The (3,) axis, normalised for 1-dof joints (which need a nonzero one)."""
+        axis_a = self._vec(who, axis, (3,), "axis")
         norm = np.linalg.norm(axis_a)
         if joint in ("revolute", "continuous", "prismatic"):
             if norm < 1e-9:
                 self._fail(f"{who}: joint axis is zero")
             axis_a = axis_a / norm
-        p = vec(xyz, (3,), "xyz")
+        return axis_a
+
+    def _placement(self, who: str, joint: str, xyz, rpy, rotation):
+        """The joint placement ``(R, p)`` in the parent frame, from ``xyz`` and ``rotation``
+        (a proper rotation matrix) or ``rpy``; the identity for a free joint."""
+        p = self._vec(who, xyz, (3,), "xyz")
         if rotation is not None:
-            R = vec(rotation, (3, 3), "rotation")
+            R = self._vec(who, rotation, (3, 3), "rotation")
             if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
                 self._fail(f"{who}: rotation is not a proper rotation matrix")
         else:
-            R = rpy_matrix(vec(rpy if rpy is not None else (0, 0, 0), (3,), "rpy"))
+            R = rpy_matrix(self._vec(who, rpy if rpy is not None else (0, 0, 0), (3,), "rpy"))
         if joint == FREE and not (np.allclose(R, np.eye(3)) and np.allclose(p, 0)):
             self._fail(f"{who}: a free joint's placement must be the identity "
                        "(its q already is the body pose)")
+        return R, p
 
+    def _inertial(self, who: str, mass, com, inertia):
+        """Checked ``(mass, com (3,), inertia (3, 3) symmetrised)``; an inertia that is not
+        positive semi-definite raises or warns as ``invalid_inertia`` says."""
         mass = float(mass)
         if not np.isfinite(mass):
             self._fail(f"{who}: mass is not finite ({mass})")
         if mass < 0:
             self._fail(f"{who}: negative mass {mass}")
-        com_a = vec(com, (3,), "com")
-        I = np.zeros((3, 3)) if inertia is None else vec(inertia, (3, 3), "inertia")
+        com_a = self._vec(who, com, (3,), "com")
+        I = np.zeros((3, 3)) if inertia is None else self._vec(who, inertia, (3, 3), "inertia")
         if not np.allclose(I, I.T, atol=1e-9 * max(1.0, np.abs(I).max())):
             self._fail(f"{who}: inertia is not symmetric: {I.tolist()}")
         I = 0.5 * (I + I.T)
@@ -175,18 +203,18 @@ class ModelBuilder:
             msg = f"{who}: inertia is not positive semi-definite (eigenvalues {eig.tolist()})"
             if self.invalid_inertia == "raise":
                 self._fail(msg + "; pass invalid_inertia='warn' to keep it as given")
-            warnings.warn(msg + self._where() + "; kept as given", stacklevel=2)
+            # stacklevel 3: the caller of add_body
+            warnings.warn(msg + self._where() + "; kept as given", stacklevel=3)
+        return mass, com_a, I
+
+    def _check_dofs(self, who: str, armature, damping, lower, upper) -> None:
+        """Armature and damping finite and >= 0; limits ``lower <= upper``, not NaN."""
         for what, val in (("armature", armature), ("damping", damping)):
             if not np.isfinite(val) or val < 0:
                 self._fail(f"{who}: {what} must be finite and >= 0, got {val}")
         if np.isnan(lower) or np.isnan(upper) or lower > upper:
             self._fail(f"{who}: invalid limits [{lower}, {upper}]")
-        self._index[name] = len(self._bodies)
-        self._bodies.append(
-            _Body(name, parent_index, joint, joint_name, axis_a, R, p, mass, com_a, I,
-                  float(armature), float(damping), float(lower), float(upper))
-        )
-        return self
+
 
     def add_frame(self, name: str, body: str | None, xyz=(0, 0, 0), rotation=None) -> ModelBuilder:
         """Add a named frame rigidly attached to ``body`` (``None``: world)."""

@@ -178,76 +178,23 @@ def to_mjcf(model: Model, *, name: str = "jaxdyn", min_inertia: float | None = M
         ModelError: a body's inertia cannot be written for MuJoCo, or a multi-dof joint has
             different armature/damping on its dofs (MJCF has one value per joint).
     """
-    def a(x):
-        return np.asarray(x, dtype=np.float64)
-
-    Rj, pj, axes = a(model.joint_rotation), a(model.joint_translation), a(model.joint_axis)
-    mass, com, inertia = a(model.mass), a(model.com), a(model.inertia)
-    armature, damping = a(model.armature), a(model.damping)
-    lower, upper, gravity = a(model.q_lower), a(model.q_upper), a(model.gravity)
-
+    nums = _float64_numbers(model)
     root = ET.Element("mujoco", model=name)
     compiler = ET.SubElement(root, "compiler", angle="radian", inertiafromgeom="false",
                              autolimits="true")
-    ET.SubElement(root, "option", gravity=_vec(gravity))
+    ET.SubElement(root, "option", gravity=_vec(nums["gravity"]))
     world = ET.SubElement(root, "worldbody")
     elements: list[ET.Element] = []
     bounded: list[str] = []
 
     for i in range(model.nbodies):
-        bname, jname, jt = model.body_names[i], model.joint_names[i], model.joint_types[i]
-        who = f"body {bname!r} (joint {jname!r})"
+        who = f"body {model.body_names[i]!r} (joint {model.joint_names[i]!r})"
         parent = world if model.parents[i] < 0 else elements[model.parents[i]]
-        if jt == FREE and (model.parents[i] >= 0 or not _is_identity((Rj[i], pj[i]), 1e-12)):
-            raise ModelError(f"{who}: a free joint must hang from the world with an identity "
-                             "placement (MuJoCo's free joint ignores the body's pose)")
-        attrs = {"name": bname}
-        if jt != FREE:
-            attrs["pos"] = _vec(pj[i])
-            attrs["quat"] = _vec(matrix_to_quat(Rj[i]))
-        body = ET.SubElement(parent, "body", attrs)
+        body = _body_element(parent, model, nums, i, who)
         elements.append(body)
-
-        sv = model.v_slice(i)
-        arm, damp = armature[sv], damping[sv]
-        if np.ptp(arm) > 0 or np.ptp(damp) > 0:
-            raise ModelError(f"{who}: MJCF holds one armature and one damping per joint; "
-                             f"this {jt} joint has armature {arm.tolist()} and damping "
-                             f"{damp.tolist()} on its dofs")
-        jattrs = {"name": jname}
-        if jt in (REVOLUTE, CONTINUOUS, PRISMATIC):
-            jattrs["type"] = "slide" if jt == PRISMATIC else "hinge"
-            jattrs["axis"] = _vec(axes[i])
-            if jt != CONTINUOUS and np.isfinite(lower[i]) and np.isfinite(upper[i]):
-                jattrs["limited"] = "true"
-                jattrs["range"] = _vec([lower[i], upper[i]])
-            else:
-                jattrs["limited"] = "false"
-        elif jt == BALL:
-            jattrs["type"] = "ball"
-        elif jt == FREE:
-            jattrs["type"] = "free"
-        else:  # pragma: no cover - Model only holds JOINT_DIMS types
-            raise ModelError(f"{who}: joint type {jt!r} has no MuJoCo counterpart")
-        if arm[0] != 0:
-            jattrs["armature"] = _num(arm[0])
-        if damp[0] != 0:
-            jattrs["damping"] = _num(damp[0])
-        if jt == FREE and len(jattrs) == 2:
-            ET.SubElement(body, "freejoint", name=jname)
-        else:
-            ET.SubElement(body, "joint", jattrs)
-
-        moments, iquat = _principal_inertia(inertia[i], who)
-        if mass[i] < (min_inertia or 1e-15) or moments.min() < (min_inertia or 1e-15):
-            if min_inertia is None:
-                raise ModelError(
-                    f"{who}: mass {mass[i]!r} or a principal inertia {moments.tolist()} is "
-                    "below MuJoCo's mjMINVAL (1e-15); MuJoCo rejects such moving bodies "
-                    "(pass min_inertia to bound them)")
-            bounded.append(bname)
-        ET.SubElement(body, "inertial", pos=_vec(com[i]), mass=_num(mass[i]),
-                      quat=_vec(iquat), diaginertia=_vec(moments))
+        _joint_element(body, model, nums, i, who)
+        if _inertial_element(body, nums, i, who, min_inertia):
+            bounded.append(model.body_names[i])
 
     if bounded:
         compiler.set("boundmass", _num(min_inertia))
@@ -256,22 +203,105 @@ def to_mjcf(model: Model, *, name: str = "jaxdyn", min_inertia: float | None = M
             f" jaxdyn: MuJoCo needs moving bodies with mass and principal inertias above "
             f"mjMINVAL; boundmass/boundinertia raise those of {', '.join(bounded)} "
             f"(and only those) to {min_inertia!r} "))
-
     if sites:
-        seen = set()
-        for k, fname in enumerate(model.frame_names):
-            b = model.frame_bodies[k]
-            R, p = a(model.frame_rotation[k]), a(model.frame_translation[k])
-            if b >= 0 and fname == model.body_names[b] and _is_identity((R, p)):
-                continue  # the body's own frame
-            if fname in seen:
-                continue  # MuJoCo site names must be unique; the first one wins
-            seen.add(fname)
-            parent = world if b < 0 else elements[b]
-            ET.SubElement(parent, "site", name=fname, pos=_vec(p), quat=_vec(matrix_to_quat(R)))
+        _site_elements(model, world, elements)
 
     ET.indent(root)
     return ET.tostring(root, encoding="unicode") + "\n"
+
+
+def _float64_numbers(model: Model) -> dict:
+    """The model's numbers that ``to_mjcf`` writes, as float64 NumPy arrays by field name."""
+    fields = ("joint_rotation", "joint_translation", "joint_axis", "mass", "com", "inertia",
+              "armature", "damping", "q_lower", "q_upper", "gravity")
+    return {f: np.asarray(getattr(model, f), dtype=np.float64) for f in fields}
+
+
+def _body_element(parent: ET.Element, model: Model, nums: dict, i: int, who: str) -> ET.Element:
+    """The ``<body>`` of body ``i`` under ``parent``, at its joint placement (a free joint's
+    body has none: MuJoCo's free joint ignores the body pose, so it must be the identity)."""
+    Rj, pj = nums["joint_rotation"][i], nums["joint_translation"][i]
+    jt = model.joint_types[i]
+    if jt == FREE and (model.parents[i] >= 0 or not _is_identity((Rj, pj), 1e-12)):
+        raise ModelError(f"{who}: a free joint must hang from the world with an identity "
+                         "placement (MuJoCo's free joint ignores the body's pose)")
+    attrs = {"name": model.body_names[i]}
+    if jt != FREE:
+        attrs["pos"] = _vec(pj)
+        attrs["quat"] = _vec(matrix_to_quat(Rj))
+    return ET.SubElement(parent, "body", attrs)
+
+
+def _joint_element(body: ET.Element, model: Model, nums: dict, i: int, who: str) -> None:
+    """Body ``i``'s joint in ``body``: ``<joint>`` with its type, axis, limits, armature and
+    damping, or ``<freejoint>`` for a free joint with neither armature nor damping."""
+    jname, jt = model.joint_names[i], model.joint_types[i]
+    sv = model.v_slice(i)
+    arm, damp = nums["armature"][sv], nums["damping"][sv]
+    if np.ptp(arm) > 0 or np.ptp(damp) > 0:
+        raise ModelError(f"{who}: MJCF holds one armature and one damping per joint; "
+                         f"this {jt} joint has armature {arm.tolist()} and damping "
+                         f"{damp.tolist()} on its dofs")
+    jattrs = {"name": jname}
+    lower, upper = nums["q_lower"][i], nums["q_upper"][i]
+    if jt in (REVOLUTE, CONTINUOUS, PRISMATIC):
+        jattrs["type"] = "slide" if jt == PRISMATIC else "hinge"
+        jattrs["axis"] = _vec(nums["joint_axis"][i])
+        if jt != CONTINUOUS and np.isfinite(lower) and np.isfinite(upper):
+            jattrs["limited"] = "true"
+            jattrs["range"] = _vec([lower, upper])
+        else:
+            jattrs["limited"] = "false"
+    elif jt == BALL:
+        jattrs["type"] = "ball"
+    elif jt == FREE:
+        jattrs["type"] = "free"
+    else:  # pragma: no cover - Model only holds JOINT_DIMS types
+        raise ModelError(f"{who}: joint type {jt!r} has no MuJoCo counterpart")
+    if arm[0] != 0:
+        jattrs["armature"] = _num(arm[0])
+    if damp[0] != 0:
+        jattrs["damping"] = _num(damp[0])
+    if jt == FREE and len(jattrs) == 2:
+        ET.SubElement(body, "freejoint", name=jname)
+    else:
+        ET.SubElement(body, "joint", jattrs)
+
+
+def _inertial_element(body: ET.Element, nums: dict, i: int, who: str,
+                      min_inertia: float | None) -> bool:
+    """Body ``i``'s ``<inertial>`` (principal moments and axes) in ``body``; True when its
+    mass or a principal moment is below ``min_inertia`` (MuJoCo's bound must raise it)."""
+    mass, com = nums["mass"][i], nums["com"][i]
+    moments, iquat = _principal_inertia(nums["inertia"][i], who)
+    bounded = False
+    if mass < (min_inertia or 1e-15) or moments.min() < (min_inertia or 1e-15):
+        if min_inertia is None:
+            raise ModelError(
+                f"{who}: mass {mass!r} or a principal inertia {moments.tolist()} is "
+                "below MuJoCo's mjMINVAL (1e-15); MuJoCo rejects such moving bodies "
+                "(pass min_inertia to bound them)")
+        bounded = True
+    ET.SubElement(body, "inertial", pos=_vec(com), mass=_num(mass),
+                  quat=_vec(iquat), diaginertia=_vec(moments))
+    return bounded
+
+
+def _site_elements(model: Model, world: ET.Element, elements: list[ET.Element]) -> None:
+    """A ``<site>`` for every named frame that is not a body's own frame (the first of
+    frames sharing a name: MuJoCo site names must be unique)."""
+    seen = set()
+    for k, fname in enumerate(model.frame_names):
+        b = model.frame_bodies[k]
+        R = np.asarray(model.frame_rotation[k], dtype=np.float64)
+        p = np.asarray(model.frame_translation[k], dtype=np.float64)
+        if b >= 0 and fname == model.body_names[b] and _is_identity((R, p)):
+            continue  # the body's own frame
+        if fname in seen:
+            continue  # MuJoCo site names must be unique; the first one wins
+        seen.add(fname)
+        parent = world if b < 0 else elements[b]
+        ET.SubElement(parent, "site", name=fname, pos=_vec(p), quat=_vec(matrix_to_quat(R)))
 
 
 # --------------------------------------------------------------------------------------------
@@ -316,136 +346,169 @@ def from_mujoco(mj_model, dtype=None, *, source: str | None = None) -> Model:
     Raises:
         ModelError: naming the body or joint that cannot be represented.
     """
-    import mujoco
-
-    m = mj_model
-    obj = mujoco.mjtObj
     source = source or "an MjModel"
-    where = f" in {source}"
+    _check_unsupported(mj_model, f" in {source}")
+    tree = _MujocoTree(mj_model, source)
+    for b in range(1, mj_model.nbody):
+        tree.add_body(b)
+    tree.add_sites()
+    return tree.build(dtype)
 
-    _check_unsupported(m, where)
 
-    gravity = np.array(m.opt.gravity, dtype=float)
-    if m.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_GRAVITY):
-        gravity = np.zeros(3)
-    builder = ModelBuilder(gravity=gravity, source=source)
+class _MujocoTree:
+    """``from_mujoco``'s work: MuJoCo's bodies, joints and sites into a ``ModelBuilder``.
 
-    # Per MuJoCo body: the builder body whose frame G it is rigidly attached to, and the
-    # residual transform X_G_F from that frame to the MuJoCo body frame F.
-    attach: list[str | None] = [None] * m.nbody
-    residual = [_IDENTITY] * m.nbody
-    dof_values: list[tuple[np.ndarray, np.ndarray]] = []  # (armature, damping) per joint
-    body_names = [_name(m, obj.mjOBJ_BODY, b, f"body{b}") for b in range(m.nbody)]
+    Per MuJoCo body ``b`` it keeps the builder body whose frame G the MuJoCo body frame F is
+    rigidly attached to (``attach[b]``) and the residual transform X_G_F (``residual[b]``);
+    per joint, its (armature, damping) in jaxdyn's dof order.
+    """
 
-    for b in range(1, m.nbody):
-        bname = body_names[b]
+    def __init__(self, m, source: str):
+        import mujoco
+
+        self.m, self.where, self.obj = m, f" in {source}", mujoco.mjtObj
+        gravity = np.array(m.opt.gravity, dtype=float)
+        if m.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_GRAVITY):
+            gravity = np.zeros(3)
+        self.builder = ModelBuilder(gravity=gravity, source=source)
+        self.attach: list[str | None] = [None] * m.nbody
+        self.residual = [_IDENTITY] * m.nbody
+        self.dof_values: list[tuple[np.ndarray, np.ndarray]] = []  # (armature, damping)
+        self.body_names = [_name(m, self.obj.mjOBJ_BODY, b, f"body{b}")
+                           for b in range(m.nbody)]
+
+    def add_body(self, b: int) -> None:
+        """MuJoCo body ``b`` (its parent added before): folded into its parent when it has
+        no joint, else a chain of jaxdyn bodies, one per joint, the last one named ``b``'s
+        name and carrying its inertia."""
+        m, bname = self.m, self.body_names[b]
         parent = int(m.body_parentid[b])
         X_pb = (quat_to_rotation(m.body_quat[b]), np.array(m.body_pos[b], float))
-        X_base = _compose(residual[parent], X_pb)  # F_0 (before joints) in the parent's G
+        X_base = _compose(self.residual[parent], X_pb)  # F_0 (before joints) in parent's G
         com_F = np.array(m.body_ipos[b], float)
         Ri = quat_to_rotation(m.body_iquat[b])
-        I_F = Ri @ np.diag(np.array(m.body_inertia[b], float)) @ Ri.T
-        mass = float(m.body_mass[b])
-        parent_name = attach[parent]
-        jadr, jnum = int(m.body_jntadr[b]), int(m.body_jntnum[b])
+        inertial = dict(mass=float(m.body_mass[b]), com=com_F,
+                        inertia=Ri @ np.diag(np.array(m.body_inertia[b], float)) @ Ri.T)
+        parent_name = self.attach[parent]
+        jnum = int(m.body_jntnum[b])
 
         if jnum == 0:
-            builder.add_body(bname, parent=parent_name, joint="fixed", joint_name=f"{bname}_weld",
-                             xyz=X_base[1], rotation=X_base[0], mass=mass, com=com_F,
-                             inertia=I_F)
-            attach[b], residual[b] = bname, _IDENTITY
-            continue
+            self.builder.add_body(bname, parent=parent_name, joint="fixed",
+                                  joint_name=f"{bname}_weld", xyz=X_base[1],
+                                  rotation=X_base[0], **inertial)
+            self.attach[b], self.residual[b] = bname, _IDENTITY
+            return
 
-        C = None  # residual of the previous joint in this body
+        C = X_base  # the first joint starts from F_0, the next ones from their residual
         rotated_after_ball = None
         for k in range(jnum):
-            j = jadr + k
-            jtype = int(m.jnt_type[j])
-            jname = _name(m, obj.mjOBJ_JOINT, j, f"{bname}_joint{k}")
-            who = f"joint {jname!r} of body {bname!r}{where}"
-            axis = np.array(m.jnt_axis[j], float)
-            anchor = np.array(m.jnt_pos[j], float)
-            qadr, dadr = int(m.jnt_qposadr[j]), int(m.jnt_dofadr[j])
-            q0 = float(m.qpos0[qadr])
-            last = k == jnum - 1
-            if rotated_after_ball is not None and jtype in (_MJ_HINGE, _MJ_BALL):
-                raise ModelError(
-                    f"{who}: it follows ball joint {rotated_after_ball!r} in the same body; "
-                    "MuJoCo then expresses the ball's angular velocity in the final body "
-                    "frame, which a jaxdyn ball joint cannot represent (put the ball joint "
-                    "last, or in its own body)")
-
-            if jtype == _MJ_FREE:
-                if jnum != 1:
-                    raise ModelError(f"{who}: a free joint must be the only joint of its body")
-                if parent != 0:
-                    raise ModelError(f"{who}: a free joint must be on a top-level body")
-                jt, P, C_next = FREE, _IDENTITY, _IDENTITY
-                X_base = _IDENTITY  # MuJoCo ignores the body pose: qpos is the world pose
-                nv = 6
-            elif jtype == _MJ_BALL:
-                jt, P, C_next, nv = BALL, (np.eye(3), anchor), (np.eye(3), -anchor), 3
-                rotated_after_ball = jname
-            elif jtype == _MJ_HINGE:
-                jt, nv = REVOLUTE, 1
-                P = (_axis_angle(axis, -q0), anchor)
-                C_next = (np.eye(3), -anchor)
-            elif jtype == _MJ_SLIDE:
-                jt, nv = PRISMATIC, 1
-                P, C_next = (np.eye(3), -q0 * axis / np.linalg.norm(axis)), _IDENTITY
-            else:  # pragma: no cover - MuJoCo has no other joint types
-                raise ModelError(f"{who}: unknown MuJoCo joint type {jtype}")
-
-            placement = _compose(X_base if k == 0 else C, P)
-            lower, upper = -np.inf, np.inf
-            if jt in (REVOLUTE, PRISMATIC) and m.jnt_limited[j]:
-                lower, upper = (float(v) for v in m.jnt_range[j])
-            arm = np.array(m.dof_armature[dadr:dadr + nv], float)
-            damp = np.array(m.dof_damping[dadr:dadr + nv], float)
-            if jt == FREE:
-                if np.ptp(arm[:3]) > 0 or np.ptp(damp[:3]) > 0:
-                    raise ModelError(
-                        f"{who}: the free joint's translational dofs have different armature "
-                        f"{arm[:3].tolist()} or damping {damp[:3].tolist()}; MuJoCo applies "
-                        "them along world axes, jaxdyn along body axes, so they must be equal")
-                # MuJoCo's free dofs are [linear (world); angular (body)], jaxdyn's
-                # [angular; linear] (both body): uniform linear values carry over.
-                arm, damp = np.concatenate([arm[3:], arm[:3]]), np.concatenate([damp[3:],
-                                                                               damp[:3]])
-            dof_values.append((arm, damp))
-            name_k = bname if last else f"{bname}/{jname}"
-            inertial = {}
-            if last:
-                com = com_F + C_next[1]  # C_next is a pure translation
-                inertial = dict(mass=mass, com=com, inertia=I_F)
-            builder.add_body(name_k, parent=parent_name, joint=jt, joint_name=jname,
-                             axis=axis if jt in (REVOLUTE, PRISMATIC) else (0.0, 0.0, 1.0),
-                             xyz=placement[1], rotation=placement[0], lower=lower,
-                             upper=upper, **inertial)
-            parent_name, C = name_k, C_next
-
-        attach[b], residual[b] = bname, C
+            parent_name, C, rotated_after_ball = self._add_joint(
+                b, k, parent_name, C, rotated_after_ball, inertial)
+        self.attach[b], self.residual[b] = bname, C
         if not _is_identity(C):
-            builder.add_frame(f"{bname}:body", bname, xyz=C[1], rotation=C[0])
+            self.builder.add_frame(f"{bname}:body", bname, xyz=C[1], rotation=C[0])
 
-    for s in range(m.nsite):
-        sb = int(m.site_bodyid[s])
-        X = _compose(residual[sb], (quat_to_rotation(m.site_quat[s]),
-                                    np.array(m.site_pos[s], float)))
-        builder.add_frame(_name(m, obj.mjOBJ_SITE, s, f"site{s}"), attach[sb],
-                          xyz=X[1], rotation=X[0])
+    def _add_joint(self, b: int, k: int, parent_name, X_start, rotated_after_ball,
+                   inertial: dict):
+        """Joint ``k`` of body ``b`` as a builder body hanging from ``parent_name``, placed
+        from ``X_start``: returns (its name, its residual C, the name of a ball joint met in
+        this body so far)."""
+        m, bname = self.m, self.body_names[b]
+        j = int(m.body_jntadr[b]) + k
+        jtype = int(m.jnt_type[j])
+        jname = _name(m, self.obj.mjOBJ_JOINT, j, f"{bname}_joint{k}")
+        who = f"joint {jname!r} of body {bname!r}{self.where}"
+        axis = np.array(m.jnt_axis[j], float)
+        if rotated_after_ball is not None and jtype in (_MJ_HINGE, _MJ_BALL):
+            raise ModelError(
+                f"{who}: it follows ball joint {rotated_after_ball!r} in the same body; "
+                "MuJoCo then expresses the ball's angular velocity in the final body "
+                "frame, which a jaxdyn ball joint cannot represent (put the ball joint "
+                "last, or in its own body)")
+        jt, P, C_next, nv = _joint_frames(m, b, j, who)
+        if jt == FREE:
+            X_start = _IDENTITY  # MuJoCo ignores the body pose: qpos is the world pose
+        elif jt == BALL:
+            rotated_after_ball = jname
+        placement = _compose(X_start, P)
+        lower, upper = -np.inf, np.inf
+        if jt in (REVOLUTE, PRISMATIC) and m.jnt_limited[j]:
+            lower, upper = (float(v) for v in m.jnt_range[j])
+        self.dof_values.append(_dof_values(m, j, nv, jt, who))
+        last = k == int(m.body_jntnum[b]) - 1
+        name_k = bname if last else f"{bname}/{jname}"
+        body_inertial = {}
+        if last:  # C_next is a pure translation
+            body_inertial = dict(inertial, com=inertial["com"] + C_next[1])
+        self.builder.add_body(name_k, parent=parent_name, joint=jt, joint_name=jname,
+                              axis=axis if jt in (REVOLUTE, PRISMATIC) else (0.0, 0.0, 1.0),
+                              xyz=placement[1], rotation=placement[0], lower=lower,
+                              upper=upper, **body_inertial)
+        return name_k, C_next, rotated_after_ball
 
-    model = builder.build(dtype)
-    # Per-dof armature and damping, in jaxdyn's dof order (the builder keeps joint order).
-    assert len(dof_values) == model.nbodies
-    arm = np.concatenate([d[0] for d in dof_values])
-    damp = np.concatenate([d[1] for d in dof_values])
-    if arm.min() < 0 or damp.min() < 0:
-        raise ModelError(f"negative armature or damping{where}")
-    import jax.numpy as jnp
+    def add_sites(self) -> None:
+        """Every MuJoCo site as a named frame of the builder body its body is attached to."""
+        m = self.m
+        for s in range(m.nsite):
+            sb = int(m.site_bodyid[s])
+            X = _compose(self.residual[sb], (quat_to_rotation(m.site_quat[s]),
+                                             np.array(m.site_pos[s], float)))
+            self.builder.add_frame(_name(m, self.obj.mjOBJ_SITE, s, f"site{s}"),
+                                   self.attach[sb], xyz=X[1], rotation=X[0])
 
-    return model.replace(armature=jnp.asarray(arm, dtype=model.dtype),
-                         damping=jnp.asarray(damp, dtype=model.dtype))
+    def build(self, dtype) -> Model:
+        """The built ``Model`` with MuJoCo's per-dof armature and damping."""
+        model = self.builder.build(dtype)
+        # Per-dof armature and damping, in jaxdyn's dof order (the builder keeps joint order).
+        assert len(self.dof_values) == model.nbodies
+        arm = np.concatenate([d[0] for d in self.dof_values])
+        damp = np.concatenate([d[1] for d in self.dof_values])
+        if arm.min() < 0 or damp.min() < 0:
+            raise ModelError(f"negative armature or damping{self.where}")
+        import jax.numpy as jnp
+
+        return model.replace(armature=jnp.asarray(arm, dtype=model.dtype),
+                             damping=jnp.asarray(damp, dtype=model.dtype))
+
+
+def _joint_frames(m, b: int, j: int, who: str):
+    """(jaxdyn joint type, placement P of the joint frame in the frame before it, residual
+    C_next from the joint frame to what follows, nv) of MuJoCo joint ``j`` of body ``b``:
+    anchors (``jnt_pos``) and hinge/slide ``ref`` (``qpos0``) fold into P and C_next."""
+    jtype = int(m.jnt_type[j])
+    axis = np.array(m.jnt_axis[j], float)
+    anchor = np.array(m.jnt_pos[j], float)
+    q0 = float(m.qpos0[int(m.jnt_qposadr[j])])
+    if jtype == _MJ_FREE:
+        if int(m.body_jntnum[b]) != 1:
+            raise ModelError(f"{who}: a free joint must be the only joint of its body")
+        if int(m.body_parentid[b]) != 0:
+            raise ModelError(f"{who}: a free joint must be on a top-level body")
+        return FREE, _IDENTITY, _IDENTITY, 6
+    if jtype == _MJ_BALL:
+        return BALL, (np.eye(3), anchor), (np.eye(3), -anchor), 3
+    if jtype == _MJ_HINGE:
+        return REVOLUTE, (_axis_angle(axis, -q0), anchor), (np.eye(3), -anchor), 1
+    if jtype == _MJ_SLIDE:
+        return PRISMATIC, (np.eye(3), -q0 * axis / np.linalg.norm(axis)), _IDENTITY, 1
+    raise ModelError(f"{who}: unknown MuJoCo joint type {jtype}")  # pragma: no cover
+
+
+def _dof_values(m, j: int, nv: int, jt: str, who: str):
+    """(armature, damping) of MuJoCo joint ``j``'s ``nv`` dofs, in jaxdyn's dof order."""
+    dadr = int(m.jnt_dofadr[j])
+    arm = np.array(m.dof_armature[dadr:dadr + nv], float)
+    damp = np.array(m.dof_damping[dadr:dadr + nv], float)
+    if jt == FREE:
+        if np.ptp(arm[:3]) > 0 or np.ptp(damp[:3]) > 0:
+            raise ModelError(
+                f"{who}: the free joint's translational dofs have different armature "
+                f"{arm[:3].tolist()} or damping {damp[:3].tolist()}; MuJoCo applies "
+                "them along world axes, jaxdyn along body axes, so they must be equal")
+        # MuJoCo's free dofs are [linear (world); angular (body)], jaxdyn's
+        # [angular; linear] (both body): uniform linear values carry over.
+        arm, damp = np.concatenate([arm[3:], arm[:3]]), np.concatenate([damp[3:], damp[:3]])
+    return arm, damp
 
 
 def _check_unsupported(m, where: str) -> None:
