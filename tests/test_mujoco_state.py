@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from functools import partial
 
 import jax
 import numpy as np
@@ -70,24 +71,23 @@ def test_the_dof_orders_differ(setup):
 
 
 def test_round_trips(setup):
-    """jaxdyn -> MuJoCo -> jaxdyn is the identity, and the other way round."""
+    """jaxdyn -> MuJoCo -> jaxdyn is the identity, and MuJoCo -> jaxdyn -> MuJoCo too."""
     _, _, mm, (q, qd, qdd, tau, M) = setup
     for k in range(N):
-        qk = q[k]
+        qk, vk = q[k], qd[k]
+        pairs = {  # name: (to MuJoCo, to jaxdyn, a value)
+            "q": (mm.qpos, mm.q, qk),
+            "qd": (partial(mm.qvel, qk), partial(mm.qd, qk), vk),
+            "qdd": (partial(mm.qacc, qk, vk), partial(mm.qdd, qk, vk), qdd[k]),
+            "tau": (partial(mm.qfrc, qk), partial(mm.force, qk), tau[k]),
+            "M": (partial(mm.mj_matrix, qk), partial(mm.matrix, qk), M[k]),
+        }
+        for name, (to_mj, to_jaxdyn, x) in pairs.items():
+            np.testing.assert_allclose(to_jaxdyn(to_mj(x)), x, rtol=0, atol=1e-14,
+                                       err_msg=f"{name} state {k}")
+            np.testing.assert_allclose(to_mj(to_jaxdyn(x)), x, rtol=0, atol=1e-14,
+                                       err_msg=f"{name} state {k}, from MuJoCo")
         np.testing.assert_array_equal(mm.q(mm.qpos(qk)), qk)
-        np.testing.assert_allclose(mm.qd(qk, mm.qvel(qk, qd[k])), qd[k], atol=1e-14)
-        np.testing.assert_allclose(mm.qdd(qk, qd[k], mm.qacc(qk, qd[k], qdd[k])), qdd[k],
-                                   atol=1e-14)
-        np.testing.assert_allclose(mm.force(qk, mm.qfrc(qk, tau[k])), tau[k], atol=1e-14)
-        np.testing.assert_allclose(mm.matrix(qk, mm.mj_matrix(qk, M[k])), M[k], atol=1e-14)
-        # MuJoCo -> jaxdyn -> MuJoCo (qd, qdd, tau stand for MuJoCo vectors here).
-        qpos = mm.qpos(qk)
-        np.testing.assert_array_equal(mm.qpos(mm.q(qpos)), qpos)
-        np.testing.assert_allclose(mm.qvel(qk, mm.qd(qk, qd[k])), qd[k], atol=1e-14)
-        np.testing.assert_allclose(mm.qacc(qk, qd[k], mm.qdd(qk, qd[k], qdd[k])), qdd[k],
-                                   atol=1e-14)
-        np.testing.assert_allclose(mm.qfrc(qk, mm.force(qk, tau[k])), tau[k], atol=1e-14)
-        np.testing.assert_allclose(mm.mj_matrix(qk, mm.matrix(qk, M[k])), M[k], atol=1e-14)
 
 
 def test_T_is_the_velocity_map(setup):
