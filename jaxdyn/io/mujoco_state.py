@@ -53,6 +53,7 @@ from .mujoco import quat_to_rotation, to_mjcf
 __all__ = ["MujocoMap", "disable_constraints_and_passive", "full_mass_matrix",
            "mujoco_dynamics", "rigid_body_mj_model"]
 
+
 def _rotate(R, x):
     """R @ x over leading axes: R (..., 3, 3), x (..., 3)."""
     return np.einsum("...ij,...j->...i", R, x)
