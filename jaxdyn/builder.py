@@ -164,7 +164,7 @@ class ModelBuilder:
         """The (3,) axis, normalised for 1-dof joints (which need a nonzero one)."""
         axis_a = self._vec(who, axis, (3,), "axis")
         norm = np.linalg.norm(axis_a)
-        if joint in ("revolute", "continuous", "prismatic"):
+        if JOINT_DIMS.get(joint, (0, 0))[1] == 1:  # revolute, continuous, prismatic
             if norm < 1e-9:
                 self._fail(f"{who}: joint axis is zero")
             axis_a = axis_a / norm

@@ -411,13 +411,15 @@ def _load_model(path: str, floating_base: bool = False, ignore_mimic: bool = Fal
 def _limits(model, i: int) -> str:
     import numpy as np
 
-    if model.joint_types[i] in ("ball", "free"):
+    from jaxdyn.joint_types import joint_type
+
+    spec = joint_type(model.joint_types[i])
+    if spec.nv != 1:  # ball and free joints have no position limits
         return "-"
     lo, hi = float(model.q_lower[i]), float(model.q_upper[i])
     if not (np.isfinite(lo) or np.isfinite(hi)):
         return "none"
-    unit = "m" if model.joint_types[i] == "prismatic" else "rad"
-    return f"[{lo:.6g}, {hi:.6g}] {unit}"
+    return f"[{lo:.6g}, {hi:.6g}] {spec.unit}"
 
 
 def _info(args) -> int:

@@ -79,7 +79,8 @@ import xml.etree.ElementTree as ET
 import numpy as np
 
 from ..builder import ModelBuilder, ModelError
-from ..model import BALL, CONTINUOUS, FREE, PRISMATIC, REVOLUTE, Model
+from ..joint_types import joint_type
+from ..model import BALL, FREE, PRISMATIC, REVOLUTE, Model
 from ..spatial import matrix_to_quat
 
 #: Default lower bound for masses and principal inertias in ``to_mjcf`` (MuJoCo needs
@@ -244,20 +245,15 @@ def _joint_element(body: ET.Element, model: Model, nums: dict, i: int, who: str)
                          f"{damp.tolist()} on its dofs")
     jattrs = {"name": jname}
     lower, upper = nums["q_lower"][i], nums["q_upper"][i]
-    if jt in (REVOLUTE, CONTINUOUS, PRISMATIC):
-        jattrs["type"] = "slide" if jt == PRISMATIC else "hinge"
+    spec = joint_type(jt)
+    jattrs["type"] = spec.mjcf
+    if spec.nv == 1:  # hinge or slide: an axis, and limits where the type has them
         jattrs["axis"] = _vec(nums["joint_axis"][i])
-        if jt != CONTINUOUS and np.isfinite(lower) and np.isfinite(upper):
+        if spec.limited and np.isfinite(lower) and np.isfinite(upper):
             jattrs["limited"] = "true"
             jattrs["range"] = _vec([lower, upper])
         else:
             jattrs["limited"] = "false"
-    elif jt == BALL:
-        jattrs["type"] = "ball"
-    elif jt == FREE:
-        jattrs["type"] = "free"
-    else:  # pragma: no cover - Model only holds JOINT_DIMS types
-        raise ModelError(f"{who}: joint type {jt!r} has no MuJoCo counterpart")
     if arm[0] != 0:
         jattrs["armature"] = _num(arm[0])
     if damp[0] != 0:

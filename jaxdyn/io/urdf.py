@@ -50,15 +50,11 @@ import numpy as np
 from lxml import etree
 
 from ..builder import ModelBuilder, ModelError
+from ..joint_types import FIXED, FROM_URDF
 from ..model import Model
 
-#: URDF joint type -> jaxdyn joint type.
-_JOINT_TYPES = {
-    "revolute": "revolute",
-    "continuous": "continuous",
-    "prismatic": "prismatic",
-    "fixed": "fixed",
-}
+#: URDF joint type -> jaxdyn joint type (the joint-type table's, and fixed joints to fold).
+_JOINT_TYPES = {**FROM_URDF, "fixed": FIXED}
 _UNSUPPORTED = ("planar", "floating")
 _INERTIA_KEYS = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
 
