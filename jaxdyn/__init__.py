@@ -7,6 +7,7 @@ Every kernel takes a ``Model`` and the arrays of ONE configuration, is ``jit``-,
 from . import centroidal, coupling, parallel, robots, spatial
 from .batching import chunked, map_batched
 from .builder import ModelBuilder, ModelError
+from .model import UnknownNameError
 from .centroidal import (
     center_of_mass,
     center_of_mass_velocity,
@@ -89,6 +90,7 @@ __all__ = [
     "Model",
     "ModelBuilder",
     "ModelError",
+    "UnknownNameError",
     "aba",
     "acceleration_ellipsoid",
     "base_parameters",

@@ -36,7 +36,7 @@ from .checks import check_state
 from .dynamics import body_inertias, body_motion
 from .joints import free_joints
 from .kinematics import dof_axes, joint_layout, reference_poses
-from .model import Model, ModelError
+from .model import Model
 
 ANGULAR = ("world", "body")
 
@@ -65,9 +65,7 @@ def _move_to(c, f):
 def _body_index(model: Model, body: str | None):
     if body is None:
         return None
-    if body not in model.body_names:
-        raise ModelError(f"no body named {body!r}; bodies: {list(model.body_names)}")
-    return model.body_names.index(body)
+    return model.body_index(body)
 
 
 @jax.jit

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import functools
 import inspect
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -14,7 +15,9 @@ from jax.experimental import checkify
 from .model import BALL, FREE, Model
 
 
-def check_vector(model: Model, name: str, x, size: int, what: str):
+def check_vector(model: Model, name: str, x, size: int, what: str, warn: bool = True):
+    """``x`` checked to be a real (size,) vector and cast to the model's dtype; a
+    ``DtypeMismatchWarning`` (if ``warn``) when it is a wider float than the model."""
     x = jnp.asarray(x)
     if x.ndim != 1 or x.shape[0] != size:
         batch_hint = ""
@@ -31,7 +34,26 @@ def check_vector(model: Model, name: str, x, size: int, what: str):
                                or jnp.issubdtype(x.dtype, jnp.integer)):
         raise TypeError(f"`{name}` must be a real floating-point array, got dtype {x.dtype}")
     # The model's dtype decides the computation's (integers and other float widths are cast).
+    if warn and _wider(model, x):
+        _warn_dtype(model, [name], x.dtype)
     return x.astype(model.dtype)
+
+
+def _wider(model: Model, x) -> bool:
+    return jnp.issubdtype(x.dtype, jnp.floating) and x.dtype.itemsize > model.dtype.itemsize
+
+
+def _warn_dtype(model: Model, names, dtype):
+    args = ", ".join(f"`{n}`" for n in names)
+    warnings.warn(
+        f"{args} {'is' if len(names) == 1 else 'are'} {dtype} but the model is {model.dtype}: "
+        f"computing in {model.dtype}. Convert the model (model.astype(jnp.{dtype})) to "
+        f"compute in {dtype}, or pass {model.dtype} inputs.", DtypeMismatchWarning, stacklevel=3)
+
+
+class DtypeMismatchWarning(UserWarning):
+    """Inputs wider than the model's dtype (e.g. float64 states for a float32 model): the
+    kernel computes in the model's dtype."""
 
 
 def check_state(model: Model, **arrays):
@@ -40,10 +62,14 @@ def check_state(model: Model, **arrays):
     Returns them in the order given."""
     sizes = {"q": (model.nq, "nq"), "qd": (model.nv, "nv"), "qdd": (model.nv, "nv"),
              "tau": (model.nv, "nv")}
-    out = []
+    out, wide = [], []
     for name, x in arrays.items():
         size, what = sizes[name]
-        out.append(check_vector(model, name, x, size, what))
+        if _wider(model, jnp.asarray(x)):
+            wide.append((name, jnp.asarray(x).dtype))
+        out.append(check_vector(model, name, x, size, what, warn=False))
+    if wide:
+        _warn_dtype(model, [n for n, _ in wide], wide[0][1])
     return tuple(out) if len(out) > 1 else out[0]
 
 

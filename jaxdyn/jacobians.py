@@ -26,7 +26,7 @@ from . import compute, spatial, tree
 from .checks import check_state
 from .dynamics import body_motion
 from .kinematics import dof_axes, parent_transforms, world_transforms
-from .model import Model, ModelError
+from .model import Model, unknown_name
 
 REFERENCES = ("local", "world", "local_world_aligned")
 
@@ -41,8 +41,7 @@ def _resolve(model: Model, target: str):
     if target in model.frame_names:
         k = model.frame_names.index(target)
         return model.frame_bodies[k], model.frame_rotation[k], model.frame_translation[k]
-    raise ModelError(f"no body or frame named {target!r}; bodies: "
-                     f"{list(model.body_names)}; frames: {list(model.frame_names)}")
+    raise unknown_name(model, target, ("body", "frame"))
 
 
 def _check_reference(reference: str):

@@ -39,6 +39,42 @@ class ModelError(ValueError):
     """A robot description that cannot become a valid Model (names the file/link/joint)."""
 
 
+class UnknownNameError(ModelError, KeyError):
+    """A body, frame or joint name the model does not have: the message names close matches
+    and, for a joint name given where a body or frame is wanted, the body that joint moves.
+    Both a ``ModelError`` and a ``KeyError``."""
+
+    def __str__(self):
+        return str(self.args[0]) if self.args else ""
+
+
+_NAME_FIELDS = {"body": "body_names", "frame": "frame_names", "joint": "joint_names_by_body"}
+
+
+def unknown_name(model: Model, name, kinds: tuple[str, ...]) -> UnknownNameError:
+    """The error for ``name`` not among the model's names of ``kinds`` (``"body"``,
+    ``"frame"``, ``"joint"``), with close matches instead of every name."""
+    import difflib
+
+    pools = {k: getattr(model, _NAME_FIELDS[k]) for k in kinds}
+    names = list(dict.fromkeys(n for k in kinds for n in pools[k]))
+    msg = f"no {' or '.join(kinds)} named {name!r}"
+    if not isinstance(name, str):
+        return UnknownNameError(f"{msg}: names are strings, got {type(name).__name__}")
+    hints = []
+    if "joint" not in kinds and name in model.joint_names_by_body:
+        moved = model.body_names[model.joint_names_by_body.index(name)]
+        hints.append(f"{name!r} is a joint; it moves the body {moved!r}")
+    close = [] if hints else difflib.get_close_matches(name, names, n=3, cutoff=0.6)
+    if close:
+        hints.append("did you mean " + " or ".join(repr(c) for c in close) + "?")
+    if not hints:
+        fields = ", ".join(f"model.{_NAME_FIELDS[k]}" for k in kinds)
+        shown = ", ".join(repr(n) for n in names[:6]) + (", ..." if len(names) > 6 else "")
+        hints.append(f"the model has {len(names)} such names ({shown}; all in {fields})")
+    return UnknownNameError(f"{msg}; " + "; ".join(hints))
+
+
 def _static(**kw):
     return field(metadata={"static": True}, **kw)
 
@@ -137,17 +173,23 @@ class Model:
         return slice(o, o + JOINT_DIMS[self.joint_types[i]][1])
 
     def body_index(self, name: str) -> int:
-        try:
+        """Index of the body ``name``; ``UnknownNameError`` (close matches named) if none."""
+        if name in self.body_names:
             return self.body_names.index(name)
-        except ValueError:
-            raise KeyError(f"no body named {name!r}; bodies are {list(self.body_names)}") from None
+        raise unknown_name(self, name, ("body",))
 
     def frame_index(self, name: str) -> int:
-        try:
+        """Index of the frame ``name`` in ``frame_names``; ``UnknownNameError`` if none."""
+        if name in self.frame_names:
             return self.frame_names.index(name)
-        except ValueError:
-            raise KeyError(
-                f"no frame named {name!r}; frames are {list(self.frame_names)}") from None
+        raise unknown_name(self, name, ("frame",))
+
+    def joint_index(self, name: str) -> int:
+        """Index of the joint ``name`` (= the index of the body it moves);
+        ``UnknownNameError`` if none."""
+        if name in self.joint_names_by_body:
+            return self.joint_names_by_body.index(name)
+        raise unknown_name(self, name, ("joint",))
 
     @property
     def dtype(self):
