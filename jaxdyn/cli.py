@@ -47,6 +47,11 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print(f"jaxdyn {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # e.g. `python -m jaxdyn info robot.urdf | head`
+        # Python would report the pipe again when it flushes stdout at exit: point stdout
+        # at /dev/null first (the recipe of Python's signal module documentation).
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 def _positive_int(text: str) -> int:
@@ -91,6 +96,10 @@ def _parser() -> argparse.ArgumentParser:
     i.add_argument("--ignore-mimic", action="store_true",
                    help="URDF only: read <mimic> joints as independent joints (as Pinocchio "
                         "does) instead of refusing the file")
+    i.add_argument("--invalid-inertia", choices=("raise", "warn"), default="raise",
+                   help="URDF only: what a link whose inertia is not positive semi-definite "
+                        "gets: refuse the file (raise, the default) or keep it with a "
+                        "warning (warn, as Pinocchio does)")
     i.set_defaults(run=_info)
     return p
 
@@ -366,7 +375,8 @@ _URDF_EXT = (".urdf",)
 _MJCF_EXT = (".xml", ".mjcf")
 
 
-def _load_model(path: str, floating_base: bool = False, ignore_mimic: bool = False):
+def _load_model(path: str, floating_base: bool = False, ignore_mimic: bool = False,
+                invalid_inertia: str = "raise"):
     """Load ``path`` with the loader its extension names; every failure is a ``CliError``."""
     if not os.path.exists(path):
         raise CliError(f"no such file: {path}")
@@ -379,8 +389,10 @@ def _load_model(path: str, floating_base: bool = False, ignore_mimic: bool = Fal
     if floating_base and ext in _MJCF_EXT:
         raise CliError(f"{path}: --floating-base is for URDF files; an MJCF file declares "
                        "its own <freejoint>")
-    if ignore_mimic and ext in _MJCF_EXT:
-        raise CliError(f"{path}: --ignore-mimic is for URDF files")
+    for flag, given in (("--ignore-mimic", ignore_mimic),
+                        ("--invalid-inertia", invalid_inertia != "raise")):
+        if given and ext in _MJCF_EXT:
+            raise CliError(f"{path}: {flag} is for URDF files")
     try:
         ET.parse(path)
     except ET.ParseError as e:
@@ -392,9 +404,8 @@ def _load_model(path: str, floating_base: bool = False, ignore_mimic: bool = Fal
         if ext in _URDF_EXT:
             from jaxdyn.io.urdf import load_urdf
 
-            if ignore_mimic:
-                return load_urdf(path, floating_base=floating_base, ignore_mimic=True)
-            return load_urdf(path, floating_base=floating_base)
+            return load_urdf(path, floating_base=floating_base, ignore_mimic=ignore_mimic,
+                             invalid_inertia=invalid_inertia)
         from jaxdyn.io.mujoco import load_mjcf
 
         return load_mjcf(path)
@@ -405,6 +416,7 @@ def _load_model(path: str, floating_base: bool = False, ignore_mimic: bool = Fal
     except Exception as e:  # the loaders raise ModelError / ValueError naming the problem
         msg = "; ".join(line.strip() for line in str(e).splitlines() if line.strip())
         msg = (msg or type(e).__name__).replace("ignore_mimic=True", "--ignore-mimic")
+        msg = msg.replace("invalid_inertia='warn'", "--invalid-inertia warn")
         raise CliError(msg if path in msg else f"cannot load {path}: {msg}") from None
 
 
@@ -425,7 +437,7 @@ def _limits(model, i: int) -> str:
 def _info(args) -> int:
     import numpy as np
 
-    model = _load_model(args.path, args.floating_base, args.ignore_mimic)
+    model = _load_model(args.path, args.floating_base, args.ignore_mimic, args.invalid_inertia)
     kind = "URDF" if args.path.lower().endswith(_URDF_EXT) else "MJCF"
     base = "floating base" if model.has_floating_base else "fixed base"
     print(f"{args.path}: {kind}, {base}")

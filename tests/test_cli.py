@@ -186,6 +186,30 @@ def test_info_urdf_mimic_joints(capsys, tmp_path):
     assert "nq = 2, nv = 2" in out
 
 
+def test_info_urdf_invalid_inertia(capsys, tmp_path):
+    """The error names the flag that keeps such a link, and the flag works."""
+    pytest.importorskip("jaxdyn.io.urdf")
+    bad = TINY_URDF.replace('ixx="0.01" iyy="0.01"', 'ixx="-0.01" iyy="0.01"')
+    path = _write(tmp_path, "bad_inertia.urdf", bad)
+    rc, out, err = _run_info(capsys, path)
+    assert rc == 2 and "--invalid-inertia warn" in err and "invalid_inertia=" not in err, err
+    with pytest.warns(UserWarning, match="arm"):
+        rc, out, err = _run_info(capsys, path, "--invalid-inertia", "warn")
+    assert rc == 0 and "nq = 2, nv = 2" in out, err
+    rc, out, err = _run_info(capsys, _write(tmp_path, "tiny.xml", TINY_MJCF),
+                             "--invalid-inertia", "warn")
+    assert rc == 2 and "--invalid-inertia is for URDF files" in err
+
+
+def test_info_into_a_closed_pipe(tmp_path):
+    """`python -m jaxdyn info robot.urdf | head` : no BrokenPipeError traceback."""
+    path = _write(tmp_path, "tiny.urdf", TINY_URDF)
+    cmd = f"{sys.executable} -m jaxdyn info {path} | true"
+    proc = subprocess.run(["bash", "-c", f"set -o pipefail; {cmd}"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+
+
 def test_info_urdf_that_is_not_a_robot(capsys, tmp_path):
     pytest.importorskip("jaxdyn.io.urdf")
     bad = TINY_URDF.replace('<child link="slider"/>', '<child link="ghost"/>')
