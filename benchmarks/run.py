@@ -65,14 +65,9 @@ ROBOTS = {
 
 
 def erd_path(rel: str) -> str:
-    """A file of example-robot-data's robots/ folder; ``JAXDYN_ROBOTS_DIR`` overrides where
-    that folder is (the GPU machine gets a copy of the few files needed)."""
-    import sysconfig
-
-    root = os.environ.get("JAXDYN_ROBOTS_DIR") or os.path.join(
-        sysconfig.get_paths()["purelib"], "cmeel.prefix", "share", "example-robot-data",
-        "robots")
-    return os.path.join(root, rel)
+    """A file of example-robot-data's robots/ folder (``JAXDYN_ROBOTS_DIR`` overrides where
+    that folder is: the GPU machine gets a copy of the few files needed)."""
+    return jaxdyn.robots.example_robot_data_path(rel)
 
 
 def load_robot(name: str) -> jaxdyn.Model:
