@@ -6,7 +6,7 @@ STAMP_CORE := $(VENV)/.stamp-core
 STAMP_TEST := $(VENV)/.stamp-test
 STAMP_BENCH := $(VENV)/.stamp-bench
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test test-fast lint bench clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -30,8 +30,14 @@ lint: $(STAMP_TEST)
 # compiled kernels are shared (conftest.py), the corpus' robots spread over both.
 PYTEST_WORKERS ?= 2
 
+# The whole suite: about 13 minutes on 2 cores (not needed to use the library).
 test: $(STAMP_TEST) lint
-	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadgroup
+	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadgroup --durations=15
+
+# A few minutes: no example-robot-data corpus sweep, no tests marked slow.
+test-fast: $(STAMP_TEST) lint
+	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadgroup --durations=15 \
+		-m "not slow" --ignore=tests/test_corpus.py
 
 $(STAMP_BENCH): pyproject.toml $(STAMP_TEST)
 	$(BIN)/python -m pip install -q -e ".[mujoco,test,examples,bench]"
