@@ -1,5 +1,5 @@
 """Small matrix products as fused column sums (``model.with_compute(products="columns")``) against
-XLA dots (``"dot"``), on the same kernels and states (benchmarks/NOTES.md).
+XLA dots (``"dot"``), on the same kernels and states (docs/design.md).
 
     python -m benchmarks.products --robots panda,talos --batch 4096
 """

@@ -404,7 +404,7 @@ def markdown(rows: list[dict], batch: int | None = None) -> str:
     return "\n".join(lines)
 
 
-#: The issue's CPU targets: (kernel, peer, required speed-up over the peer).
+#: The design goals on the CPU (docs/performance.md): (kernel, peer, speed-up over the peer).
 TARGETS = (("inverse_dynamics", "pinocchio", 2.0), ("forward_dynamics", "pinocchio", 2.0),
            ("mass_matrix", "pinocchio", 2.0), ("d_inverse_dynamics", "pinocchio", 1.0),
            ("inverse_dynamics", "mjx", 500.0), ("mass_matrix", "mjx", 500.0),
@@ -413,15 +413,16 @@ TARGETS = (("inverse_dynamics", "pinocchio", 2.0), ("forward_dynamics", "pinocch
 
 def targets(rows: list[dict], batch: int, robots=("panda", "talos"),
             compile_robot: str = "talos", compile_limit_s: float = 3.0) -> str:
-    """The targets of issue 4 with the measured speed-ups (float32 / float64) at ``batch``,
-    and jaxdyn's compile time of ID + M + FD for ``compile_robot``."""
+    """The design goals (``TARGETS``) with the measured speed-ups (float32 / float64) at
+    ``batch``, and jaxdyn's compile time of ID + M + FD for ``compile_robot``."""
     got = {(x["robot"], x["kernel"], x["dtype"], x["peer"]): x["speedup"]
            for x in ratios(rows) if x["batch"] == batch}
     robots = [r for r in robots if any(k[0] == r for k in got)]
     if not robots:
         return ""
-    lines = [f"Targets at batch {batch} (speed-up, float32 / float64; met when >= the target):",
-             "", "| target | " + " | ".join(robots) + " |", "|---|" + "---|" * len(robots)]
+    lines = [f"Speed-ups at batch {batch} against the design goals (float32 / float64; a goal "
+             "is met when the speed-up reaches it):",
+             "", "| goal | " + " | ".join(robots) + " |", "|---|" + "---|" * len(robots)]
     for kernel, peer, need in TARGETS:
         cells = []
         for robot in robots:
@@ -471,15 +472,26 @@ def plot(rows: list[dict], path: str):
     fig.savefig(path, dpi=110)
 
 
-def update_readme(table: str, marker: str):
-    path = os.path.join(ROOT, os.pardir, "README.md")
-    text = open(path).read()
+#: The page whose ``bench:<NAME>`` blocks ``--docs NAME`` (alias ``--readme NAME``) rewrites.
+DOCS_PAGE = os.path.normpath(os.path.join(ROOT, os.pardir, "docs", "performance.md"))
+
+
+def docs_block(rows: list[dict], batch: int) -> str:
+    """The text of a ``bench:<NAME>`` block: the design goals, then jaxdyn's rows at ``batch``
+    with each peer's."""
+    return targets(rows, batch) + "\n\n" + markdown(rows, batch)
+
+
+def update_docs(table: str, marker: str, path: str = DOCS_PAGE):
+    """Replace the text between ``<!-- bench:MARKER:start -->`` and ``...:end -->`` of
+    ``path`` (docs/performance.md) by ``table``."""
+    text = open(path, encoding="utf-8").read()
     start, end = f"<!-- bench:{marker}:start -->", f"<!-- bench:{marker}:end -->"
-    if start not in text:
-        raise SystemExit(f"README.md has no {start} ... {end} block")
+    if text.count(start) != 1 or text.count(end) != 1:
+        raise SystemExit(f"{path} needs one {start} ... {end} block")
     head, rest = text.split(start, 1)
     _, tail = rest.split(end, 1)
-    with open(path, "w") as f:
+    with open(path, "w", encoding="utf-8") as f:
         f.write(head + start + "\n" + table + "\n" + end + tail)
 
 
@@ -518,12 +530,15 @@ def main(argv=None):
     p.add_argument("--mjx-dtypes", default="float32,float64", type=lambda s: s.split(","),
                    help="dtypes at which MJX runs")
     p.add_argument("--repeats", default=5, type=int)
-    p.add_argument("--readme-batch", default=4096, type=int,
-                   help="the batch whose rows go into the README (all rows are printed)")
+    p.add_argument("--docs-batch", "--readme-batch", dest="docs_batch", default=4096, type=int,
+                   help="the batch whose rows go into docs/performance.md (all rows are "
+                        "printed)")
     p.add_argument("--out", default=None, help="JSON path (default benchmarks/results/"
                                                "<device>.json)")
     p.add_argument("--partial", default=None, help="JSON rewritten after every row")
-    p.add_argument("--readme", default=None, help="update README's bench:<NAME> block")
+    p.add_argument("--docs", "--readme", dest="docs", default=None, metavar="NAME",
+                   help="rewrite the bench:NAME block of docs/performance.md (--readme is an "
+                        "older name of this flag)")
     args = p.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     all_rows = run(args)
@@ -535,12 +550,10 @@ def main(argv=None):
         json.dump({"rows": all_rows, "ratios": ratios(rows), "argv": sys.argv[1:]}, f, indent=1)
     plot(rows, os.path.splitext(out)[0] + ".png")
     print(markdown(rows))
-    table = markdown(rows, args.readme_batch)
-    goals = targets(rows, args.readme_batch)
     print()
-    print(goals)
-    if args.readme:
-        update_readme(goals + "\n\n" + table, args.readme)
+    print(targets(rows, args.docs_batch))
+    if args.docs:
+        update_docs(docs_block(rows, args.docs_batch), args.docs)
 
 
 if __name__ == "__main__":

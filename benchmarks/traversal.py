@@ -1,4 +1,4 @@
-"""Tree-traversal strategies compared on the same kernels (benchmarks/NOTES.md).
+"""Tree-traversal strategies compared on the same kernels (docs/design.md).
 
     python -m benchmarks.traversal [--robots panda,talos] [--batch 4096] [--dtype float32]
 

@@ -1,5 +1,6 @@
-"""The reference text's 2R arm (Modern Robotics section 8.1, L1 = L2 = m1 = m2 = 1, point
-masses at the link ends) with jaxdyn: figures 8.2, 8.3 and 8.4 and the numbers it discusses.
+"""The planar 2R arm of Lynch & Park, Modern Robotics: Mechanics, Planning, and Control
+(Cambridge University Press, 2017), section 8.1 (L1 = L2 = m1 = m2 = 1, point masses at the
+link ends), with jaxdyn: figures 8.2, 8.3 and 8.4 and the numbers the book discusses.
 
     python examples/seed_2r.py                 # PNGs in examples/figures/
     python examples/seed_2r.py --quick --out /tmp/seed_2r   # what make test runs
@@ -64,7 +65,7 @@ def ellipse(A, n=200):
 
 
 def compute(model):
-    """Every number the text discusses, as a dict (the test checks them)."""
+    """Every number the book discusses, as a dict (the test checks them)."""
     out = {"fig8_2": dict(zip(("a_cent1", "a_cent2", "a_cor"),
                               accelerations_of_m2(model, CONFIGS["(0, 90 deg)"], (1.0, 1.0))))}
     for name, theta in CONFIGS.items():

@@ -1,7 +1,7 @@
 """How the general kernels write their small products and walk the tree: a model's static
 compute options.
 
-Two choices change the compiled program but not the numbers (benchmarks/NOTES.md has the
+Two choices change the compiled program but not the numbers (docs/design.md has the
 measurements):
 
 * ``products``: ``"columns"`` writes each small (3x3, 6x6) product as k fused multiply-adds

@@ -6,7 +6,7 @@ Derivatives with respect to the configuration are taken in its tangent space: co
 ``e = 0``. For free and ball joints that is a perturbation of the body twist in the body's own
 frame, as in Pinocchio; for every other joint it is the plain partial derivative.
 
-How they are computed (benchmarks/NOTES.md has the timings):
+How they are computed (docs/design.md, "Derivatives", has the timings):
 
 * ``d tau / d(q, qd)`` and ``d tau / d qdd = M(q)``: the analytical recursions of Carpentier
   & Mansard (RSS 2018), as Pinocchio's ``computeRNEADerivatives``, on the chain kernels
@@ -82,7 +82,7 @@ def forward_dynamics_derivatives(model: Model, q, qd, tau, f_ext=None):
     qdd = forward_dynamics(model, q, qd, tau, f_ext)
     dtau_dq, dtau_dqd, M = _rnea_partials(model, q, qd, qdd, f_ext)
     # One solve for all three right-hand sides. (Three separate cho_solve calls deadlocked
-    # XLA's CPU runtime under vmap at B = 4096 for Solo12: jax 0.10.2, benchmarks/NOTES.md.)
+    # XLA's CPU runtime under vmap at B = 4096 for Solo12: jax 0.10.2, docs/design.md.)
     nv = model.nv
     rhs = jnp.concatenate([-dtau_dq, -dtau_dqd, jnp.eye(nv, dtype=qdd.dtype)], axis=1)
     out = jsl.cho_solve(jsl.cho_factor(M), rhs)

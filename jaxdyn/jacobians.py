@@ -132,8 +132,8 @@ def frame_acceleration(model: Model, q, qd, qdd, target: str, offset=None,
 
     ``"local"`` and ``"world"`` give the spatial acceleration in those coordinates; for
     ``"local_world_aligned"`` the linear part is the classical acceleration of the point in
-    the world (``pddot``), e.g. the centripetal and Coriolis accelerations of the seed's
-    figure 8.2.
+    the world (``pddot``), e.g. the centripetal and Coriolis accelerations of figure 8.2
+    of Lynch & Park, *Modern Robotics* (2017).
     """
     _check_reference(reference)
     V, A, X_wt = _target_motion(model, q, qd, qdd, target, offset)

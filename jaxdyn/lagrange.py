@@ -109,9 +109,9 @@ def euler_lagrange_torques(model: Model, q, qd, qdd):
 @compute.scoped
 def christoffel_symbols(model: Model, q):
     """Christoffel symbols of the first kind (nv, nv, nv) of the mass matrix:
-    ``Gamma[i, j, k] = 1/2 (dM_ij/dq_k + dM_ik/dq_j - dM_jk/dq_i)`` (the reference text's
-    ``c_i = sum_jk Gamma_ijk qd_j qd_k``), derivatives in the local chart (module notes), by
-    autodiff of the CRBA. ``Gamma[i, j, k] == Gamma[i, k, j]``.
+    ``Gamma[i, j, k] = 1/2 (dM_ij/dq_k + dM_ik/dq_j - dM_jk/dq_i)`` (Lynch & Park, *Modern
+    Robotics*, 2017, section 8.1: ``c_i = sum_jk Gamma_ijk qd_j qd_k``), derivatives in the
+    local chart (module notes), by autodiff of the CRBA. ``Gamma[i, j, k] == Gamma[i, k, j]``.
     """
     q = check_state(model, q=q)
     _, velocity = _chart_lagrangian(model, q)

@@ -1,5 +1,6 @@
 """Operational space: the end-effector mass matrix and the mass and acceleration ellipsoids
-of the reference text's section 8.1.3 (figures 8.3 and 8.4)."""
+of Lynch & Park, *Modern Robotics* (Cambridge University Press, 2017), section 8.1.3
+(figures 8.3 and 8.4)."""
 
 from __future__ import annotations
 
@@ -25,8 +26,8 @@ def end_effector_mass_matrix(model: Model, q, target: str, offset=None,
     ``frame_jacobian(model, q, target, offset, reference)``.
 
     ``1/2 V^T Lambda V`` is the kinetic energy for the task velocity ``V = J qd``; for a square
-    invertible ``J`` this is the reference text's ``J^-T M J^-1``. Redundant robots (nv > m)
-    need ``J`` of full row rank, and so does every robot: at a singular configuration
+    invertible ``J`` this is ``J^-T M J^-1`` (Modern Robotics, section 8.1.3). Redundant robots
+    (nv > m) need ``J`` of full row rank, and so does every robot: at a singular configuration
     ``J M^-1 J^T`` is singular and, with ``damping = 0``, the result is not finite (NaN/inf).
     A small ``damping`` (e.g. 1e-3 in the task's units) bounds it there, as damped least
     squares does, at the price of an error of order ``damping^2`` elsewhere.

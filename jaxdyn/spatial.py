@@ -35,7 +35,7 @@ _PREV = (2, 0, 1)
 # --------------------------------------------------------------------------------------------
 # Small matrix products. XLA's CPU backend runs a batched dot of tiny matrices (3x3, 6x6) far
 # slower than the same arithmetic written as k multiply-adds of columns, which it fuses into one
-# loop over the batch (benchmarks/NOTES.md: a batch of 6x6 X^T I X, 230 ms -> 10 ms); on GPUs
+# loop over the batch (docs/design.md: a batch of 6x6 X^T I X, 230 ms -> 10 ms); on GPUs
 # the dot is faster. Every kernel's per-body products go through these two functions.
 
 
@@ -183,7 +183,7 @@ def spd_solve(A, b):
     centre of mass). The 3x3 inverses are ``inverse3``.
 
     ABA's 6x6 free-joint pivot uses it: LAPACK custom calls there hung XLA's CPU runtime on
-    several forced host devices (benchmarks/NOTES.md). Its error stays within a few ulps times
+    several forced host devices (docs/design.md). Its error stays within a few ulps times
     the condition number, as LU's (tests/test_spatial.py), in a few fused vector operations.
     """
     n = A.shape[-1]

@@ -19,7 +19,7 @@ Strategies:
   with static indices. Sequential steps = tree depth instead of bodies. Default on GPUs.
 
 The choice is made here only (``default_strategy``), from the measurements in
-``benchmarks/NOTES.md``.
+``docs/design.md`` ("Tree traversal of the general kernels").
 """
 
 from __future__ import annotations

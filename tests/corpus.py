@@ -1,9 +1,11 @@
 """The example-robot-data corpus: every URDF the wheel ships, loaded fixed- and floating-base,
 compared with Pinocchio (float64) and measured in float32 against float64.
 
-Used by ``test_corpus.py``; run as a script it prints the README's tables::
+Used by ``test_corpus.py``; run as a script it prints the tables of docs/testing.md and
+rewrites them there (between the ``corpus`` and ``corpus-float32`` markers)::
 
-    .venv/bin/python tests/corpus.py          # markdown tables on stdout (a few minutes)
+    .venv/bin/python tests/corpus.py             # tables on stdout and in docs/testing.md
+    .venv/bin/python tests/corpus.py --no-write  # on stdout only (either: a few minutes)
 
 A file either loads with the default options, or fails with the error listed in
 ``EXPECTED_ERRORS`` and (where an opt-in exists) loads with the options listed there.
@@ -201,24 +203,60 @@ def robot_name(rel: str) -> str:
     return os.path.splitext(os.path.basename(rel))[0]
 
 
-def markdown_tables(rows: list[dict], failures: list[tuple[str, bool, str]]) -> str:
-    """The README's corpus table and float32 envelope."""
-    lines = ["| robot (file) | base | options | nq | nv | bodies | max rel. error vs Pinocchio "
-             "(ID / M / FD) |", "|---|---|---|---|---|---|---|"]
+#: ``main`` writes its tables into this page, each between its pair of markers.
+DOCS_PAGE = os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir, "docs",
+                         "testing.md")
+DOCS_MARKERS = ("<!-- corpus:start -->", "<!-- corpus:end -->")
+FLOAT32_MARKERS = ("<!-- corpus-float32:start -->", "<!-- corpus-float32:end -->")
+
+
+def _tables(rows: list[dict], failures: list[tuple[str, bool, dict, str]]
+            ) -> tuple[str, str, str]:
+    """(the configurations that load, the errors of the others, the float32 envelope)."""
+    loaded = ["| robot (file) | base | options | nq | nv | bodies | max rel. error vs "
+              "Pinocchio (ID / M / FD) |", "|---|---|---|---|---|---|---|"]
     for r in rows:
         e = r["pinocchio"]
         opts = ", ".join(f"{k}={v!r}" for k, v in r["options"].items()) or "-"
-        lines.append(f"| {r['file']} | {'floating' if r['floating'] else 'fixed'} | {opts} | "
-                     f"{r['nq']} | {r['nv']} | {r['nbodies']} | "
-                     + " / ".join(f"{e[w]:.1e}" for w in QUANTITIES) + " |")
-    lines += ["", "| file | base | options | error (ModelError) |", "|---|---|---|---|"]
+        loaded.append(f"| {r['file']} | {'floating' if r['floating'] else 'fixed'} | {opts} | "
+                      f"{r['nq']} | {r['nv']} | {r['nbodies']} | "
+                      + " / ".join(f"{e[w]:.1e}" for w in QUANTITIES) + " |")
+    failed = ["| file | base | options | error (ModelError) |", "|---|---|---|---|"]
     for rel, floating, opts, msg in failures:
         opts = ", ".join(f"{k}={v!r}" for k, v in opts.items()) or "-"
-        lines.append(f"| {rel} | {'floating' if floating else 'fixed'} | {opts} | {msg} |")
-    lines += ["", "| quantity | states | median | 99th percentile | max |", "|---|---|---|---|---|"]
+        failed.append(f"| {rel} | {'floating' if floating else 'fixed'} | {opts} | {msg} |")
+    envelope = ["| quantity | states | median | 99th percentile | max |", "|---|---|---|---|---|"]
     for what, (n, med, p99, mx) in float32_envelope(rows).items():
-        lines.append(f"| {what} | {n} | {med:.1e} | {p99:.1e} | {mx:.1e} |")
-    return "\n".join(lines)
+        envelope.append(f"| {what} | {n} | {med:.1e} | {p99:.1e} | {mx:.1e} |")
+    return "\n".join(loaded), "\n".join(failed), "\n".join(envelope)
+
+
+def markdown_tables(rows: list[dict], failures: list[tuple[str, bool, dict, str]]) -> str:
+    """The corpus tables (the configurations that load, the errors of the others, the float32
+    envelope), one after the other."""
+    return "\n\n".join(_tables(rows, failures))
+
+
+def docs_blocks(rows: list[dict], failures: list[tuple[str, bool, dict, str]]) -> dict:
+    """{markers: text} of docs/testing.md: the first two tables folded in a <details>, and the
+    float32 envelope."""
+    loaded, failed, envelope = _tables(rows, failures)
+    details = (f"<details><summary>The {len(rows)} configurations that load, and the errors of "
+               f"the others</summary>\n\n{loaded}\n\n{failed}\n\n</details>")
+    return {DOCS_MARKERS: details, FLOAT32_MARKERS: envelope}
+
+
+def write_docs(blocks: dict, path: str = DOCS_PAGE) -> None:
+    """Replace the text between each pair of markers of ``path`` by its block."""
+    text = open(path, encoding="utf-8").read()
+    for (start, end), block in blocks.items():
+        if text.count(start) != 1 or text.count(end) != 1:
+            raise SystemExit(f"{path} needs one {start} ... {end} block")
+        head, rest = text.split(start, 1)
+        _, tail = rest.split(end, 1)
+        text = head + start + "\n" + block + "\n" + end + tail
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(text)
 
 
 def float32_envelope(rows: list[dict]) -> dict[str, tuple[int, float, float, float]]:
@@ -241,7 +279,7 @@ def first_line_of_error(rel: str, floating: bool, options: dict) -> str:
     return "(loads)"
 
 
-def main():
+def main(write: bool = True):
     rows, failures = [], []
     for rel in corpus_files():
         for floating in (False, True):
@@ -254,8 +292,11 @@ def main():
             rows.append(evaluate(rel, floating, options, float32=floating))
             print(f"{rel} {floating}: {rows[-1]['pinocchio']}", file=sys.stderr, flush=True)
     print(markdown_tables(rows, failures))
+    if write:
+        write_docs(docs_blocks(rows, failures))
+        print(f"written into {os.path.normpath(DOCS_PAGE)}", file=sys.stderr)
 
 
 if __name__ == "__main__":
     jax.config.update("jax_enable_x64", True)
-    main()
+    main(write="--no-write" not in sys.argv[1:])

@@ -1,6 +1,7 @@
 """Embedded robot models: no files, no downloads.
 
-* ``planar_2r(m1, m2, L1, L2)``: the seed's planar 2R arm with point masses (section 1.1).
+* ``planar_2r(m1, m2, L1, L2)``: the planar 2R arm with point masses of Lynch & Park, *Modern
+  Robotics* (Cambridge University Press, 2017), section 8.1.1.
 * ``double_pendulum()``: two uniform rods swinging in the x-z plane.
 * ``panda()``: a mesh-free Franka Emika Panda from its published parameters.
 * ``random_tree(seed, nbodies)``: seeded random branching trees with mixed joint types.

@@ -1,4 +1,5 @@
-"""Small analytic robots: the seed's planar 2R arm and a double pendulum."""
+"""Small analytic robots: the planar 2R arm of Lynch & Park, *Modern Robotics* (2017), chapter
+8, and a double pendulum."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from ..model import Model
 
 def planar_2r(m1: float = 1.0, m2: float = 1.0, L1: float = 1.0, L2: float = 1.0,
               g: float = 9.81, dtype=None) -> Model:
-    """The planar 2R open chain of Modern Robotics section 8.1.1 (the seed's figure 8.1).
+    """The planar 2R open chain of Modern Robotics section 8.1.1 (the book's figure 8.1).
 
     Both joints rotate about z; the arm moves in the x-y plane with gravity along -y. Link
     ``k`` is a point mass ``m_k`` at its far end, ``L_k`` from its joint. At q = 0 the arm lies
