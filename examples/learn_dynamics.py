@@ -1,7 +1,10 @@
 """Learning the Panda's forward dynamics: a structured jaxdyn model against an MLP.
 
-    python examples/learn_dynamics.py                      # full run, PNG in examples/figures/
-    python examples/learn_dynamics.py --quick --out /tmp/ld   # what make test runs
+    python examples/learn_dynamics.py          # full run (4-6 min on 2 CPU cores), PNG in
+                                               # examples/figures/
+    python examples/learn_dynamics.py --quick  # what make test runs; PNG in out/examples/
+                                               # (ignored by git)
+    python examples/learn_dynamics.py --quick --out /tmp/ld   # --out chooses the folder
 
 1. The "true" robot: the embedded Panda with viscous and Coulomb friction at every joint and
    a 2 kg payload 10 cm beyond the flange, none of which the learners are told.
@@ -21,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 
 import jax
@@ -31,6 +35,12 @@ import jaxdyn
 from jaxdyn import inertial
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+FIGURES = os.path.join(HERE, "figures")  # the committed figures (full runs)
+QUICK_OUT = os.path.join(os.path.dirname(HERE), "out", "examples")  # quick runs (git-ignored)
+if HERE not in sys.path:  # _progress.py, also when the tests load this file by its path
+    sys.path.insert(0, HERE)
+from _progress import Progress  # noqa: E402
+
 TAU_MAX = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])  # N m, Franka datasheet
 VISCOUS = np.array([0.6, 0.6, 0.5, 0.5, 0.2, 0.2, 0.1])  # N m s / rad
 COULOMB = np.array([0.8, 0.8, 0.6, 0.6, 0.3, 0.3, 0.2])  # N m
@@ -136,15 +146,20 @@ def trainer(predict, scale, steps, learning_rate):
     return opt, step
 
 
-def train(opt, step, params, inputs, qdd, n, steps, batch, key):
+def train(opt, step, params, inputs, qdd, n, steps, batch, key, progress=None, offset=0,
+          label=""):
     """``steps`` Adam steps on the first ``n`` samples, minibatches of ``batch`` drawn with
-    replacement. Returns (params, loss history)."""
+    replacement. Returns (params, loss history). ``progress`` (a ``Progress`` over the whole
+    run, this training its steps ``offset + 1 .. offset + steps``) prints lines on the way."""
     state = opt.init(params)
     history = []
     for i in range(steps):
         idx = jax.random.randint(jax.random.fold_in(key, i), (batch,), 0, n)
         params, state, value = step(params, state, inputs, qdd, idx)
         history.append(float(value))
+        if progress is not None:
+            progress.update(offset + i + 1,
+                            f"{label} step {i + 1}/{steps}, train loss {history[-1]:.3g}")
     return params, np.asarray(history)
 
 
@@ -153,12 +168,21 @@ def heldout_error(pred, qdd, scale):
     return float(np.mean(np.sqrt(np.mean(((np.asarray(pred) - qdd) / scale) ** 2, axis=0))))
 
 
-def main(argv=None):
+def parse_args(argv=None):
+    """The command line; ``out`` defaults to examples/figures/, or out/examples/ with --quick."""
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="two data sizes, fewer steps")
-    p.add_argument("--out", default=os.path.join(HERE, "figures"))
+    p.add_argument("--out", default=None,
+                   help="folder of the PNG (default: examples/figures/; with --quick "
+                        "out/examples/ at the repository root, ignored by git)")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
+    args.out = args.out or (QUICK_OUT if args.quick else FIGURES)
+    return args
+
+
+def main(argv=None):
+    args = parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     sizes = (32, 512) if args.quick else (32, 128, 512, 2048, 8192)
     steps = 200 if args.quick else 3000
@@ -183,14 +207,18 @@ def main(argv=None):
     s_opt, s_step = trainer(s_predict, scale, steps, 2e-2)
     m_opt, m_step = trainer(m_predict, scale, steps, 1e-3)
     measured_all = jnp.asarray(measured_all)
-    for n in sizes:
+    print(f"training both learners for {steps} Adam steps at each of {len(sizes)} data sizes "
+          f"({2 * len(sizes) * steps} steps in all)", flush=True)
+    progress = Progress(2 * len(sizes) * steps, "Adam step")
+    for k, n in enumerate(sizes):
         t0 = time.perf_counter()
         sp, s_hist = train(s_opt, s_step, structured_init(nominal), inputs_all, measured_all, n,
-                           steps, batch, keys[2])
+                           steps, batch, keys[2], progress, 2 * k * steps,
+                           f"{n} samples, structured")
         results["seconds_structured"].append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         mp, m_hist = train(m_opt, m_step, mlp_init(keys[3]), inputs_all, measured_all, n, steps,
-                           batch, keys[2])
+                           batch, keys[2], progress, (2 * k + 1) * steps, f"{n} samples, MLP")
         results["seconds_mlp"].append(time.perf_counter() - t0)
         results["structured"].append(heldout_error(s_test(sp), test_qdd, scale))
         results["mlp"].append(heldout_error(m_test(mp), test_qdd, scale))
@@ -207,7 +235,7 @@ def main(argv=None):
           f"{results['nominal_error']:.4f}; measurement noise {NOISE:.3f}")
     print("learnt viscous", np.round(results["viscous"], 3), "true", VISCOUS)
     print("learnt Coulomb", np.round(results["coulomb"], 3), "true", COULOMB)
-    paths = plot(results, args.out, dpi=50 if args.quick else 110)
+    paths = plot(results, args.out, dpi=100 if args.quick else 110)
     for path in paths:
         print("wrote", path)
     return results, paths
@@ -220,15 +248,17 @@ def plot(results, outdir, dpi):
     import matplotlib.pyplot as plt
 
     os.makedirs(outdir, exist_ok=True)
-    fig, ax = plt.subplots(figsize=(6, 4.2))
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
     ax.loglog(results["sizes"], results["structured"], "o-", label="structured (jaxdyn)")
     ax.loglog(results["sizes"], results["mlp"], "s-", label="MLP 2 x 256")
     ax.axhline(results["nominal_error"], color="0.5", ls="--", label="nominal Panda, untrained")
     ax.axhline(results["noise"], color="k", ls=":", label="measurement noise")
+    ax.set_xticks(results["sizes"], [str(n) for n in results["sizes"]])  # the sizes run
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax.set_xlabel("training samples")
     ax.set_ylabel("held-out qdd error (RMSE / std)")
     ax.set_title(f"Panda forward dynamics, {results['steps']} Adam steps each", fontsize=10)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=9, loc="center right")  # between the MLP's and the structured errors
     fig.tight_layout()
     path = os.path.join(outdir, "learn_dynamics_panda.png")
     fig.savefig(path, dpi=dpi)

@@ -2,8 +2,10 @@
 (Cambridge University Press, 2017), section 8.1 (L1 = L2 = m1 = m2 = 1, point masses at the
 link ends), with jaxdyn: figures 8.2, 8.3 and 8.4 and the numbers the book discusses.
 
-    python examples/seed_2r.py                 # PNGs in examples/figures/
-    python examples/seed_2r.py --quick --out /tmp/seed_2r   # what make test runs
+    python examples/seed_2r.py           # PNGs in examples/figures/ (a few seconds)
+    python examples/seed_2r.py --quick   # what make test runs; PNGs in out/examples/ (ignored
+                                         # by git)
+    python examples/seed_2r.py --quick --out /tmp/seed_2r   # --out chooses the folder
 
 Figure 8.2: accelerations of m2 at theta = (0, 90 deg), qdd = 0: the centripetal ones of
 each joint alone and the Coriolis one when both turn, from ``frame_acceleration``.
@@ -25,6 +27,8 @@ import numpy as np
 import jaxdyn
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+FIGURES = os.path.join(HERE, "figures")  # the committed figures (full runs)
+QUICK_OUT = os.path.join(os.path.dirname(HERE), "out", "examples")  # quick runs (git-ignored)
 XY = (3, 4)  # the end-effector's (x, y) rows of [angular; linear]
 CONFIGS = {"(0, 90 deg)": np.array([0.0, np.pi / 2]),
            "(0, 150 deg)": np.array([0.0, 5 * np.pi / 6])}
@@ -114,29 +118,45 @@ def plot(out, outdir, dpi):
         ax.plot(pts[1:, 0], pts[1:, 1], "o", color="k", ms=8)
         ax.plot(0, 0, "s", color="k", ms=8)
 
+    def label_beside(ax, point, direction, text, color):
+        """``text`` beside ``point`` of an arrow, offset along ``direction`` (perpendicular to
+        the arrow) and aligned so that the text extends away from the arrow."""
+        n = direction / np.linalg.norm(direction)
+        ha = "left" if n[0] > 0.3 else "right" if n[0] < -0.3 else "center"
+        va = "bottom" if n[1] > 0.3 else "top" if n[1] < -0.3 else "center"
+        ax.annotate(text, point, xytext=7 * n, textcoords="offset points", ha=ha, va=va,
+                    color=color, fontsize=10)
+
     # Figure 8.2
     theta = CONFIGS["(0, 90 deg)"]
     f = out["fig8_2"]
-    fig, axes = plt.subplots(1, 3, figsize=(10, 3.6))
-    panels = [("qd2 = 0: centripetal a_cent1", [("a_cent1", "tab:red")]),
-              ("qd1 = 0: centripetal a_cent2", [("a_cent2", "tab:blue")]),
-              ("both joints: sum with Coriolis a_cor",
+    vec = lambda key: "({:.3g}, {:.3g})".format(*np.round(f[key], 9) + 0.0)  # no -0, 1e-16
+    fig, axes = plt.subplots(1, 3, figsize=(11, 4.4))
+    panels = [(f"qd = (1, 0): centripetal\na_cent1 = {vec('a_cent1')} m/s^2",
+               [("a_cent1", "tab:red")]),
+              (f"qd = (0, 1): centripetal\na_cent2 = {vec('a_cent2')} m/s^2",
+               [("a_cent2", "tab:blue")]),
+              (f"qd = (1, 1): a_cent1 + a_cent2 + Coriolis\na_cor = {vec('a_cor')} m/s^2",
                [("a_cent1", "tab:red"), ("a_cent2", "tab:blue"), ("a_cor", "tab:green")])]
     for ax, (title, arrows) in zip(axes, panels):
         draw_arm(ax, theta)
-        tip = arm_points(theta)[2]
-        start = tip.copy()
+        start = arm_points(theta)[2]
         for key, color in arrows:
             a = 0.4 * f[key]  # drawn at 0.4 m per m/s^2
-            ax.annotate("", start + a, start, arrowprops=dict(arrowstyle="->", color=color,
-                                                              lw=2))
-            ax.text(*(start + 0.5 * a + [0.05, 0]), key, color=color, fontsize=8)
+            ax.annotate("", start + a, start, arrowprops=dict(
+                arrowstyle="-|>", color=color, lw=2, mutation_scale=14, shrinkA=0, shrinkB=0))
+            # the label on the right-hand side of the arrow's direction (away from the arm)
+            label_beside(ax, start + 0.5 * a, np.array([a[1], -a[0]]), key, color)
             start = start + a
-        ax.set_title(title, fontsize=9)
+        ax.set_title(title, fontsize=10)
         ax.set_aspect("equal")
-        ax.set_xlim(-0.6, 1.8)
-        ax.set_ylim(-0.6, 1.4)
-    fig.suptitle("Figure 8.2: accelerations of m2 at theta = (0, 90 deg), qd = (1, 1), qdd = 0")
+        ax.set_xlim(-0.6, 1.6)
+        ax.set_ylim(-0.8, 1.4)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.grid(alpha=0.3)
+    fig.suptitle("Figure 8.2: accelerations of m2 at theta = (0, 90 deg), qdd = 0 "
+                 "(arrows drawn at 0.4 m per m/s^2)", fontsize=11)
     fig.tight_layout()
     paths.append(os.path.join(outdir, "seed_2r_fig8_2.png"))
     fig.savefig(paths[-1], dpi=dpi)
@@ -144,7 +164,7 @@ def plot(out, outdir, dpi):
 
     # Figures 8.3 (joint space) and 8.4 (task space)
     for fig_name, key, space in (("8.3", "M", "joint"), ("8.4", "Lambda", "task")):
-        fig, axes = plt.subplots(1, 2, figsize=(9, 4.4))
+        fig, axes = plt.subplots(1, 2, figsize=(10, 4.8))
         for ax, (name, theta) in zip(axes, CONFIGS.items()):
             A = out[name][key]
             if space == "task":
@@ -170,13 +190,20 @@ def plot(out, outdir, dpi):
                 ax.plot(*fx, "x", color="k", ms=9, mew=2)
                 acc = centre + scale * out[name]["accel_of_unit_fx"]
                 ax.plot(*acc, "x", color="tab:orange", ms=9, mew=2)
-                ax.text(*(fx + [0.02, -0.08]), "f = (1, 0)", fontsize=8)
-                ax.text(*(acc + [0.02, 0.03]), "acceleration", fontsize=8, color="tab:orange")
+                # the labels in the free space above the ellipses, with leader lines
+                a = out[name]["accel_of_unit_fx"]
+                ax.annotate(f"acceleration ({a[0]:.2f}, {a[1]:.2f}) m/s^2", acc,
+                            xytext=(0.05, 1.3), color="tab:orange", fontsize=9,
+                            arrowprops=dict(arrowstyle="-", color="tab:orange", lw=0.8,
+                                            shrinkA=2, shrinkB=6))
+                ax.annotate("force f = (1, 0) N", fx, xytext=(0.65, 0.9), fontsize=9,
+                            arrowprops=dict(arrowstyle="-", color="k", lw=0.8, shrinkA=2,
+                                            shrinkB=6))
             ax.set_aspect("equal")
-            ax.set_title(f"theta = {name}", fontsize=9)
+            ax.set_title(f"theta = {name}", fontsize=10)
             if space == "joint":
-                ax.set_xlabel("tau1 (N m) / qdd1")
-                ax.set_ylabel("tau2 (N m) / qdd2")
+                ax.set_xlabel("tau1 (N m) or qdd1 (rad/s^2)")
+                ax.set_ylabel("tau2 (N m) or qdd2 (rad/s^2)")
             else:
                 ax.set_xlabel("x (m); ellipses drawn at 0.25 m per N or m/s^2")
                 ax.set_ylabel("y (m)")
@@ -184,28 +211,38 @@ def plot(out, outdir, dpi):
                 ax.set_ylim(-0.3, 1.6)
             ax.grid(alpha=0.3)
         handles, labels = axes[0].get_legend_handles_labels()
-        fig.legend(handles, labels, fontsize=8, loc="lower center", ncol=2)
+        fig.legend(handles, labels, fontsize=9, loc="lower center", ncol=2)
         what = ("joint torque ellipsoids (M) and joint acceleration ellipsoids (M^-1)"
                 if space == "joint" else
                 "end-effector force ellipsoids (Lambda) and acceleration ellipsoids (Lambda^-1)")
-        fig.suptitle(f"Figure {fig_name}: {what}", fontsize=10)
-        fig.tight_layout(rect=(0, 0.07, 1, 1))
+        fig.suptitle(f"Figure {fig_name}: {what}", fontsize=11)
+        fig.tight_layout(rect=(0, 0.09, 1, 1))
         paths.append(os.path.join(outdir, f"seed_2r_fig{fig_name.replace('.', '_')}.png"))
         fig.savefig(paths[-1], dpi=dpi)
         plt.close(fig)
     return paths
 
 
-def main(argv=None):
+def parse_args(argv=None):
+    """The command line; ``out`` defaults to examples/figures/, or out/examples/ with --quick."""
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--quick", action="store_true", help="low-resolution PNGs (make test)")
-    p.add_argument("--out", default=os.path.join(HERE, "figures"))
+    p.add_argument("--quick", action="store_true",
+                   help="PNGs at 100 dpi in out/examples/ (make test)")
+    p.add_argument("--out", default=None,
+                   help="folder of the PNGs (default: examples/figures/; with --quick "
+                        "out/examples/ at the repository root, ignored by git)")
     args = p.parse_args(argv)
+    args.out = args.out or (QUICK_OUT if args.quick else FIGURES)
+    return args
+
+
+def main(argv=None):
+    args = parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     model = jaxdyn.robots.planar_2r(m1=1.0, m2=1.0, L1=1.0, L2=1.0, dtype=np.float64)
     out = compute(model)
     report(out)
-    paths = plot(out, args.out, dpi=50 if args.quick else 120)
+    paths = plot(out, args.out, dpi=100 if args.quick else 120)
     for path in paths:
         print("wrote", path)
     return out, paths

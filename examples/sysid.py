@@ -1,7 +1,8 @@
 """System identification of the Panda's inertial and friction parameters with jaxdyn.
 
-    python examples/sysid.py                       # full run, PNGs in examples/figures/
-    python examples/sysid.py --quick --out /tmp/sysid   # what make test runs
+    python examples/sysid.py           # full run (4-5 min on 2 CPU cores), PNG in examples/figures/
+    python examples/sysid.py --quick   # what make test runs; PNG in out/examples/ (ignored by git)
+    python examples/sysid.py --quick --out /tmp/sysid   # --out chooses the folder in either mode
 
 1. Excitation: Fourier-series joint trajectories (5 harmonics, 0.1 Hz base, 10 s), analytic
    q, qd, qdd; separate trajectories are held out.
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 
 import jax
@@ -29,6 +31,12 @@ import jaxdyn
 from jaxdyn import inertial, regression
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+FIGURES = os.path.join(HERE, "figures")  # the committed figures (full runs)
+QUICK_OUT = os.path.join(os.path.dirname(HERE), "out", "examples")  # quick runs (git-ignored)
+if HERE not in sys.path:  # _progress.py, also when the tests load this file by its path
+    sys.path.insert(0, HERE)
+from _progress import Progress  # noqa: E402
+
 NOISE = 0.2  # N m, standard deviation of the torque noise
 
 
@@ -131,9 +139,11 @@ def gradient_descent(model0, q, qd, qdd, tau, steps, learning_rate=1e-2):
         return optax.apply_updates(params, updates), state, value
 
     history = []
-    for _ in range(steps):
+    progress = Progress(steps, "Adam step")
+    for i in range(steps):
         params, state, value = step(params, state)
         history.append(float(value))
+        progress.update(i + 1, f"loss {history[-1]:.4g} (noise variance {NOISE**2:.3g})")
     return params, np.asarray(history)
 
 
@@ -141,12 +151,21 @@ def rmse(a, b):
     return float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2)))
 
 
-def main(argv=None):
+def parse_args(argv=None):
+    """The command line; ``out`` defaults to examples/figures/, or out/examples/ with --quick."""
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="fewer trajectories and steps")
-    p.add_argument("--out", default=os.path.join(HERE, "figures"))
+    p.add_argument("--out", default=None,
+                   help="folder of the PNG (default: examples/figures/; with --quick "
+                        "out/examples/ at the repository root, ignored by git)")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
+    args.out = args.out or (QUICK_OUT if args.quick else FIGURES)
+    return args
+
+
+def main(argv=None):
+    args = parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     n_train, n_test, n_samples, steps = (8, 2, 100, 300) if args.quick else (32, 8, 200, 4000)
     keys = jax.random.split(jax.random.PRNGKey(args.seed), 6)
@@ -171,6 +190,8 @@ def main(argv=None):
 
     # (b) gradient descent from a perturbed model, physically consistent throughout
     model0 = perturbed(model, keys[4])
+    print(f"(a) least squares done in {t_ls:.1f} s; (b) gradient descent: {steps} Adam steps on "
+          f"{int(np.prod(tau_train.shape[:2]))} samples", flush=True)
     t0 = time.perf_counter()
     params, history = gradient_descent(model0, *train, tau_train, steps)
     t_gd = time.perf_counter() - t0
@@ -213,35 +234,43 @@ def main(argv=None):
           f"({results['gd_heldout_rmse_vs_true']:.4f} against the true torques); base-parameter "
           f"error {results['initial_base_rel_error']:.3f} -> {results['gd_base_rel_error']:.3f}; "
           f"every body consistent: {results['gd_consistent']}; {t_gd:.1f} s")
-    paths = plot(history, tau_test, ls_pred, gd_pred, args.out, dpi=50 if args.quick else 110)
+    paths = plot(history, tau_test, ls_pred, gd_pred, args.out, dpi=100 if args.quick else 110)
     for path in paths:
         print("wrote", path)
     return results, paths
 
 
-def plot(history, tau_test, ls_pred, gd_pred, outdir, dpi):
+def plot(history, tau_test, ls_pred, gd_pred, outdir, dpi, duration=10.0):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     os.makedirs(outdir, exist_ok=True)
-    fig, axes = plt.subplots(2, 4, figsize=(13, 5.5))
+    fig, axes = plt.subplots(2, 4, figsize=(14, 6.2))
     ax = axes[0, 0]
-    ax.semilogy(history)
+    ax.semilogy(np.arange(1, len(history) + 1), history, color="tab:purple", lw=1.2,
+                label="training loss")
     ax.axhline(NOISE**2, color="k", ls=":", label="noise variance")
-    ax.set_title("gradient descent: training loss (N^2 m^2)", fontsize=9)
+    ax.set_title("gradient descent: training loss", fontsize=10)
     ax.set_xlabel("Adam step")
-    ax.legend(fontsize=7)
-    t = np.arange(tau_test.shape[1])
+    ax.set_ylabel("mean squared torque error (N^2 m^2)", fontsize=9)
+    ax.legend(fontsize=8, loc="upper right")
+    t = np.linspace(0.0, duration, tau_test.shape[1])  # the samples' times (fourier_trajectories)
     for j, ax in enumerate(axes.ravel()[1:]):
-        ax.plot(t, tau_test[0, :, j], ".", color="0.6", ms=3, label="measured")
-        ax.plot(t, ls_pred[0, :, j], "-", color="tab:blue", lw=1.2, label="least squares")
-        ax.plot(t, gd_pred[0, :, j], "--", color="tab:orange", lw=1.2, label="gradient descent")
-        ax.set_title(f"held-out trajectory: joint {j + 1} torque (N m)", fontsize=9)
-        ax.set_xlabel("sample")
-    axes[0, 1].legend(fontsize=7)
-    fig.tight_layout()
+        ax.plot(t, tau_test[0, :, j], ".", color="0.6", ms=3,
+                label=f"measured (noise {NOISE} N m)")
+        ax.plot(t, ls_pred[0, :, j], "-", color="tab:blue", lw=1.4, label="least squares")
+        ax.plot(t, gd_pred[0, :, j], "--", color="tab:orange", lw=1.4, label="gradient descent")
+        ax.set_title(f"joint {j + 1}", fontsize=10)
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("torque (N m)")
+    fig.suptitle("Panda identification: the training loss, and the joint torques of a held-out "
+                 "trajectory", y=0.99, fontsize=11)
+    handles, labels = axes[0, 1].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="upper center", ncol=3, fontsize=9, frameon=False,
+               bbox_to_anchor=(0.5, 0.955))
+    fig.tight_layout(rect=(0, 0, 1, 0.9))
     path = os.path.join(outdir, "sysid_panda.png")
     fig.savefig(path, dpi=dpi)
     plt.close(fig)

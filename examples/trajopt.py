@@ -1,8 +1,10 @@
 """Batched trajectory optimisation on the Panda: many point-to-point reaching tasks at once,
 in continuous time.
 
-    python examples/trajopt.py                          # 512 tasks, PNGs in examples/figures/
-    python examples/trajopt.py --quick --out /tmp/to    # what make test runs (8 tasks)
+    python examples/trajopt.py           # 512 tasks (~5 min, 2 CPU cores), PNG in examples/figures/
+    python examples/trajopt.py --quick   # what make test runs (8 tasks); PNG in out/examples/
+                                         # (ignored by git)
+    python examples/trajopt.py --quick --out /tmp/to    # --out chooses the folder in either mode
 
 Each task: from rest at a start configuration, bring the hand's tool centre point (the
 Franka Hand's ``panda_hand_tcp``) to a goal position in ``T`` intervals of ``dt`` and stop
@@ -30,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 
 import jax
@@ -39,6 +42,12 @@ import numpy as np
 import jaxdyn
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+FIGURES = os.path.join(HERE, "figures")  # the committed figures (full runs)
+QUICK_OUT = os.path.join(os.path.dirname(HERE), "out", "examples")  # quick runs (git-ignored)
+if HERE not in sys.path:  # _progress.py, also when the tests load this file by its path
+    sys.path.insert(0, HERE)
+from _progress import Progress  # noqa: E402
+
 TAU_MAX = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])  # N m, Franka datasheet
 QD_MAX = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])  # rad/s, datasheet
 Q_HOME = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
@@ -250,21 +259,21 @@ def upsample(z, q_start):
     return jnp.concatenate([taus, xs], axis=2)
 
 
-def solve(problem, step, cost, q_start, goal, iterations, z=None, label=""):
+def solve(problem, step, cost, q_start, goal, iterations, z=None, label="", progress=None,
+          offset=0, work=None):
     """Every task at once, ``iterations`` LM steps from ``z`` (default: ``initial_guess``);
-    returns (z, cost history (iters + 1, n)). Prints progress every few iterations."""
+    returns (z, cost history (iters + 1, n)). ``progress`` (a ``Progress`` over every level,
+    this level its iterations ``offset + 1 .. offset + iterations``; ``work(i)`` the fraction of
+    the whole solve done after this level's ``i``-th iteration) prints lines on the way."""
     z0, lam = initial_guess(problem, q_start)
     z = z0 if z is None else z
     history = [np.asarray(cost(z, q_start, goal))]
-    t0 = time.perf_counter()
     for i in range(iterations):
         z, lam, c = step(z, lam, q_start, goal)
         history.append(np.asarray(c))
-        if (i + 1) % 5 == 0 or i + 1 == iterations:
-            done = time.perf_counter() - t0
-            print(f"  {label}iteration {i + 1}/{iterations}: median cost "
-                  f"{np.median(history[-1]):.3g}, {done:.0f} s, about "
-                  f"{done / (i + 1) * (iterations - i - 1):.0f} s to go", flush=True)
+        if progress is not None:
+            progress.update(offset + i + 1, f"{label}level {i + 1}/{iterations}, median cost "
+                            f"{np.median(history[-1]):.3g}", None if work is None else work(i + 1))
     return z, np.stack(history)
 
 
@@ -296,7 +305,8 @@ def verify(model, problem, z, q_start, goal):
     return jax.device_get(jax.jit(jax.vmap(one))(z, q_start, goal))
 
 
-def main(argv=None):
+def parse_args(argv=None):
+    """The command line; ``out`` defaults to examples/figures/, or out/examples/ with --quick."""
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="8 tasks, a shorter horizon")
     p.add_argument("--tasks", type=int, default=None)
@@ -306,10 +316,18 @@ def main(argv=None):
     p.add_argument("--substeps", type=int, default=2, help="RK4 steps per interval")
     p.add_argument("--no-coarse", dest="coarse", action="store_false",
                    help="no coarse-to-fine start (half the steps, then interpolated)")
-    p.add_argument("--out", default=os.path.join(HERE, "figures"))
+    p.add_argument("--out", default=None,
+                   help="folder of the PNG (default: examples/figures/; with --quick "
+                        "out/examples/ at the repository root, ignored by git)")
     p.add_argument("--no-plot", dest="plot", action="store_false")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
+    args.out = args.out or (QUICK_OUT if args.quick else FIGURES)
+    return args
+
+
+def main(argv=None):
+    args = parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     n = args.tasks or (8 if args.quick else 512)
     iterations = args.iterations or 40  # per level (coarse, then fine)
@@ -323,6 +341,8 @@ def main(argv=None):
     # coarse to fine: solve with half the steps of twice the length, interpolate, refine
     coarse = Problem(model, steps // 2, 2 * dt, args.substeps) if args.coarse else None
     t_compile = 0.0
+    print(f"{n} tasks; compiling the LM step{' of both levels' if coarse else ''} ...",
+          flush=True)
     if coarse is not None:
         coarse_step, coarse_cost, t = compiled_solver(coarse, q_start, goal)
         t_compile += t
@@ -331,11 +351,19 @@ def main(argv=None):
     print(f"{n} tasks; compiled in {t_compile:.1f} s", flush=True)
     t0 = time.perf_counter()
     z = None
+    # one progress line over both levels; an iteration's work is about its number of intervals
+    levels = ([coarse] if coarse is not None else []) + [problem]
+    total_work = iterations * sum(level.T for level in levels)
+    progress = Progress(iterations * len(levels), "LM iteration")
     if coarse is not None:
         z, history_coarse = solve(coarse, coarse_step, coarse_cost, q_start, goal, iterations,
-                                  label="coarse ")
+                                  label="coarse ", progress=progress,
+                                  work=lambda i: i * coarse.T / total_work)
         z = upsample(z, q_start)
-    z, history = solve(problem, step, cost, q_start, goal, iterations, z, label="fine ")
+    done = iterations * coarse.T if coarse is not None else 0
+    z, history = solve(problem, step, cost, q_start, goal, iterations, z, label="fine ",
+                       progress=progress, offset=iterations * (len(levels) - 1),
+                       work=lambda i: (done + i * problem.T) / total_work)
     jax.block_until_ready(z)
     t_solve = time.perf_counter() - t0
     if coarse is not None:
@@ -377,47 +405,58 @@ def main(argv=None):
           f"planned q_k to {results['rollout_tracking_max']:.1e} rad")
     print(f"time: {t_solve:.1f} s for all tasks = {results['ms_per_task']:.1f} ms per task "
           f"(compilation {t_compile:.1f} s apart)")
-    paths = plot(history, v, problem, args.out, dpi=80 if args.quick else 110) if args.plot else []
+    switch = len(history_coarse) if coarse is not None else None  # the fine level's first row
+    paths = (plot(history, v, problem, args.out, dpi=100 if args.quick else 110, switch=switch)
+             if args.plot else [])
     for path in paths:
         print("wrote", path)
     return results, paths
 
 
-def plot(history, v, problem, outdir, dpi, shown=4):
+def plot(history, v, problem, outdir, dpi, shown=4, switch=None):
+    """The cost of every task over the LM iterations (``switch``: the row of ``history`` where
+    the fine level starts), and the replayed joint trajectories and torques of ``shown``
+    tasks."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     os.makedirs(outdir, exist_ok=True)
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.6))
     ax = axes[0]
     pct = np.percentile(history, [10, 50, 90], axis=1)
     it = np.arange(history.shape[0])
     ax.fill_between(it, pct[0], pct[2], alpha=0.3, label="10-90 % of tasks")
     ax.semilogy(it, pct[1], label="median")
-    ax.set_xlabel("LM iteration")
-    ax.set_ylabel("cost")
+    if switch is not None:
+        ax.axvline(switch - 0.5, color="0.4", ls="--", lw=1, label="coarse -> fine level")
+    ax.set_xlabel("LM iteration (coarse level, then fine)" if switch else "LM iteration")
+    ax.set_ylabel("cost (dimensionless)")
     ax.set_title(f"cost of {history.shape[1]} tasks", fontsize=10)
-    ax.legend(fontsize=8)
     t = problem.dt * np.arange(problem.T + 1)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i in range(min(shown, v["q"].shape[0])):
         for j in range(7):
             axes[1].plot(t, v["q"][i, :, j], color=colors[i % len(colors)], lw=1,
                          label=f"task {i}" if j == 0 else None)
-            axes[2].step(t[:-1], v["taus"][i, :, j] / TAU_MAX[j], where="post",
-                         color=colors[i % len(colors)], lw=1)
+            s = v["taus"][i, :, j] / TAU_MAX[j]
+            axes[2].step(t, np.append(s, s[-1]), where="post", color=colors[i % len(colors)],
+                         lw=1)  # held over each interval, the last one up to T dt
     axes[1].set_title("joint trajectories, RK4 replay (7 joints per task)", fontsize=10)
     axes[1].set_ylabel("q (rad)")
-    axes[1].legend(fontsize=8)
-    axes[2].axhline(1.0, color="k", ls=":")
+    axes[2].axhline(1.0, color="k", ls=":", label="torque limit")
     axes[2].axhline(-1.0, color="k", ls=":")
-    axes[2].set_title("torques / torque limit", fontsize=10)
+    axes[2].set_title("torques / torque limit (7 joints per task)", fontsize=10)
     axes[2].set_ylabel("tau / tau_max")
+    axes[2].set_ylim(-1.15, 1.15)
     for ax in axes[1:]:
         ax.set_xlabel("time (s)")
-    fig.tight_layout()
+    # one legend row below the panels, clear of the data
+    handles, labels = zip(*(hl for ax in axes for hl in zip(*ax.get_legend_handles_labels())))
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=9,
+               frameon=False)
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
     path = os.path.join(outdir, "trajopt_panda.png")
     fig.savefig(path, dpi=dpi)
     plt.close(fig)

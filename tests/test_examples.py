@@ -2,7 +2,9 @@
 reference text's."""
 
 import importlib.util
+import io
 import os
+import re
 
 import numpy as np
 import pytest
@@ -81,3 +83,34 @@ def test_learn_dynamics(tmp_path):
         assert structured < 0.1 * mlp
     assert r["consistent"]
     np.testing.assert_allclose(r["viscous"], _load("learn_dynamics").VISCOUS, rtol=0.25)
+
+
+@pytest.mark.parametrize("name", ["seed_2r", "sysid", "trajopt", "learn_dynamics"])
+def test_output_folders(name):
+    """Quick runs write to out/examples/ (ignored by git), not over the committed figures in
+    examples/figures/, which full runs write; --out wins in either mode."""
+    parse_args = _load(name).parse_args
+    root = os.path.dirname(os.path.abspath(EXAMPLES))
+    quick = os.path.abspath(parse_args(["--quick"]).out)
+    assert quick == os.path.join(root, "out", "examples")
+    with open(os.path.join(root, ".gitignore")) as f:
+        assert "/out/" in f.read().split()
+    assert os.path.abspath(parse_args([]).out) == os.path.join(root, "examples", "figures")
+    assert parse_args(["--quick", "--out", "elsewhere"]).out == "elsewhere"
+    assert parse_args(["--out", "elsewhere"]).out == "elsewhere"
+
+
+def test_progress():
+    """The long examples' progress lines: every 10 % and at the end, with an ETA once five
+    updates are timed."""
+    stream = io.StringIO()
+    progress = _load("_progress").Progress(40, "Adam step", seconds=float("inf"), stream=stream)
+    for i in range(40):
+        progress.update(i + 1, f"loss {i}")
+    lines = stream.getvalue().splitlines()
+    assert [int(re.search(r"step (\d+)/40", line).group(1)) for line in lines] == [
+        4, 8, 12, 16, 20, 24, 28, 32, 36, 40]
+    assert lines[0] == "  Adam step 4/40 (10 %), loss 3, elapsed 0 s, ETA ?"  # 4 updates timed
+    assert re.fullmatch(r"  Adam step 8/40 \(20 %\), loss 7, elapsed 0 s, ETA \d+ s", lines[1])
+    assert lines[-1].endswith("ETA 0 s")
+    assert _load("_progress").duration(280) == "4 min 40 s"
