@@ -283,3 +283,18 @@ def _unbounded_revolute(pin, axis):
         if np.allclose(axis, np.eye(3)[k]):
             return cls()
     raise ValueError(f"Pinocchio has no unbounded revolute joint about {axis}: use x, y or z")
+
+
+# --------------------------------------------------------------------------------------------
+# MJX
+
+
+def mjx_quantities(mx, qpos, qvel, qacc, qfrc_applied):
+    """MJX's inverse dynamics, full mass matrix, bias forces and forward dynamics at one
+    state (MuJoCo's coordinates; ``mx`` from ``mjx.put_model``)."""
+    from mujoco import mjx
+
+    d = mjx.make_data(mx).replace(qpos=qpos, qvel=qvel, qacc=qacc)
+    di = mjx.inverse(mx, d)
+    df = mjx.forward(mx, d.replace(qfrc_applied=qfrc_applied))
+    return di.qfrc_inverse, mjx.full_m(mx, di), di.qfrc_bias, df.qacc

@@ -4,7 +4,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from models import get, random_state
+from kernel_registry import KERNELS, call, kernels, output_shapes
+from models import get, random_state, stacked_states
 
 import jaxdyn
 
@@ -28,8 +29,7 @@ def test_no_recompilation_on_second_call():
 
 def test_vmap_over_states_and_models():
     model = get("planar_2r", np.float64)
-    states = [random_state(model, s) for s in range(5)]
-    q, qd, qdd = (np.stack([s[k] for s in states]) for k in range(3))
+    q, qd, qdd, _ = stacked_states(model, range(5))
     batched = jax.vmap(jaxdyn.inverse_dynamics, in_axes=(None, 0, 0, 0))(model, q, qd, qdd)
     for b in range(5):
         np.testing.assert_allclose(batched[b], jaxdyn.inverse_dynamics(model, q[b], qd[b], qdd[b]),
@@ -50,28 +50,33 @@ def test_float32_model_computes_in_float32():
     assert jaxdyn.mass_matrix(model, q).dtype == jnp.float32
 
 
-@pytest.mark.parametrize("kernel, args", [
-    ("inverse_dynamics", ("q", "qd", "qdd")),
-    ("forward_dynamics", ("q", "qd", "tau")),
-    ("mass_matrix", ("q",)),
-])
-def test_wrong_shapes_raise_clear_errors(kernel, args):
-    model = get("mixed_tree", np.float64)
-    q, qd, qdd, tau = random_state(model, 0)
-    good = {"q": q, "qd": qd, "qdd": qdd, "tau": tau}
-    fn = getattr(jaxdyn, kernel)
-    for name in args:
-        bad = dict(good)
-        bad[name] = np.zeros(len(good[name]) + 1)
-        size = model.nq if name == "q" else model.nv
-        with pytest.raises(ValueError, match=rf"`{name}` must have shape \({size},\)"):
-            fn(model, *[bad[a] for a in args])
-        # A batch axis where none is expected gets a vmap hint.
-        bad[name] = np.zeros((3, len(good[name])))
-        with pytest.raises(ValueError, match="jax.vmap"):
-            fn(model, *[bad[a] for a in args])
-    with pytest.raises(TypeError, match="floating-point"):
-        fn(model, *[good[a].astype(np.complex128) if a == "q" else good[a] for a in args])
+@pytest.mark.parametrize("kernel", kernels())
+def test_kernel_returns_its_shapes_in_the_model_dtype(kernel):
+    """Every kernel of the registry, traced (jax.eval_shape) for a float32 model with float64
+    states and external wrenches (float32: see the next test): the shapes of its output
+    kind, all float32. (Wrong shapes and dtypes of the inputs: test_bad_input.py.)"""
+    model = get("mixed_tree", np.float32)
+    state = {**dict(zip(("q", "qd", "qdd", "tau"), random_state(model, 0))),
+             "f_ext": np.zeros((model.nbodies, 6), np.float32)}
+    out = jax.eval_shape(lambda: call(kernel, model, state, f_ext=True))
+    shapes = jax.tree_util.tree_map(lambda x: x.shape, out)
+    assert tuple(shapes) == output_shapes(kernel, model), (shapes, output_shapes(kernel, model))
+    assert {x.dtype for x in jax.tree_util.tree_leaves(out)} == {jnp.dtype(jnp.float32)}
+
+
+@pytest.mark.xfail(strict=True, reason="jaxdyn.checks.check_external_forces does not cast "
+                   "f_ext to the model's dtype: some kernels of a float32 model return float64 "
+                   "for float64 wrenches (found by the kernel registry's sweep)")
+def test_external_wrenches_are_cast_to_the_model_dtype():
+    model = get("mixed_tree", np.float32)
+    state = {**dict(zip(("q", "qd", "qdd", "tau"), random_state(model, 0))),
+             "f_ext": np.zeros((model.nbodies, 6))}
+    leaks = []
+    for kernel in (k for k in KERNELS.values() if k.f_ext):
+        out = jax.eval_shape(lambda k=kernel: call(k, model, state, f_ext=True))
+        if {x.dtype for x in jax.tree_util.tree_leaves(out)} != {jnp.dtype(jnp.float32)}:
+            leaks.append(kernel.name)
+    assert not leaks, f"float64 outputs of a float32 model with float64 f_ext: {leaks}"
 
 
 def test_external_force_shape_error():

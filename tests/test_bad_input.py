@@ -7,7 +7,7 @@ README's table points at a test that exists.
 
 from __future__ import annotations
 
-import importlib
+import ast
 import os
 import re
 
@@ -15,21 +15,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from kernel_registry import STATE, call, kernel_of, kernels
 from models import get, random_state
 
 import jaxdyn
 from jaxdyn.checks import checkify
 
 README = os.path.join(os.path.dirname(__file__), os.pardir, "README.md")
-
-KERNELS = {
-    "inverse_dynamics": ("q", "qd", "qdd"),
-    "forward_dynamics": ("q", "qd", "tau"),
-    "mass_matrix": ("q",),
-    "bias_forces": ("q", "qd"),
-    "gravity_forces": ("q",),
-    "forward_kinematics": ("q",),
-}
 
 
 @pytest.fixture(scope="module")
@@ -43,11 +35,6 @@ def state(model):
     return {"q": q, "qd": qd, "qdd": qdd, "tau": tau}
 
 
-def _call(kernel, model, state, **override):
-    args = {**state, **override}
-    return getattr(jaxdyn, kernel)(model, *[args[a] for a in KERNELS[kernel]])
-
-
 def test_readme_table_names_existing_tests():
     """Every row of the README's bad-input table names ``tests/FILE.py::test_NAME`` tests that
     exist (so every documented behaviour is tested)."""
@@ -59,32 +46,49 @@ def test_readme_table_names_existing_tests():
         refs = re.findall(r"`tests/(\w+)\.py::(\w+)`", row)
         assert refs, f"row without a test reference: {row}"
         for module, name in refs:
-            assert hasattr(importlib.import_module(module), name), f"{module}.{name} missing"
+            assert name in _functions(module), f"{module}.{name} missing"
+
+
+def _functions(module: str) -> set[str]:
+    """The functions a test file defines (read, not imported: test files import no other)."""
+    with open(os.path.join(os.path.dirname(__file__), f"{module}.py")) as f:
+        return {n.name for n in ast.parse(f.read()).body if isinstance(n, ast.FunctionDef)}
 
 
 # ---- states: length, batch axis, dtype ---------------------------------------------------
+# Every kernel of the registry checks its state arguments at trace time (no compile).
 
 
-@pytest.mark.parametrize("kernel", KERNELS)
+def _size(model, name):
+    what = STATE[name]
+    return getattr(model, what), what
+
+
+@pytest.mark.parametrize("kernel", kernels())
 def test_wrong_length_names_argument(kernel, model, state):
-    for name in KERNELS[kernel]:
-        size, what = (model.nq, "nq") if name == "q" else (model.nv, "nv")
-        with pytest.raises(ValueError, match=rf"`{name}` must have shape \({size},\) "
-                                             rf"\(the model's {what} = {size}\)"):
-            _call(kernel, model, state, **{name: np.zeros(size - 1)})
+    for name in kernel_of(kernel).state_args:
+        size, what = _size(model, name)
+        for wrong in (size - 1, size + 1):
+            with pytest.raises(ValueError, match=rf"`{name}` must have shape \({size},\) "
+                                                 rf"\(the model's {what} = {size}\)"):
+                call(kernel, model, state, **{name: np.zeros(wrong)})
 
 
-@pytest.mark.parametrize("kernel", KERNELS)
+@pytest.mark.parametrize("kernel", kernels())
 def test_batch_axis_gets_vmap_hint(kernel, model, state):
-    name = KERNELS[kernel][-1]
-    with pytest.raises(ValueError, match=rf"`{name}`.*It looks batched.*jax.vmap"):
-        _call(kernel, model, state, **{name: np.stack([state[name]] * 3)})
+    for name in kernel_of(kernel).state_args:
+        size, _ = _size(model, name)
+        with pytest.raises(ValueError, match=rf"`{name}`.*It looks batched.*jax.vmap"):
+            call(kernel, model, state, **{name: np.zeros((3, size))})
 
 
+@pytest.mark.parametrize("kernel", kernels())
 @pytest.mark.parametrize("bad_dtype", [np.complex128, bool])
-def test_non_real_dtype_raises(bad_dtype, model, state):
-    with pytest.raises(TypeError, match=r"`qd` must be a real floating-point array"):
-        jaxdyn.inverse_dynamics(model, state["q"], state["qd"].astype(bad_dtype), state["qdd"])
+def test_non_real_dtype_raises(bad_dtype, kernel, model, state):
+    for name in kernel_of(kernel).state_args:
+        size, _ = _size(model, name)
+        with pytest.raises(TypeError, match=rf"`{name}` must be a real floating-point array"):
+            call(kernel, model, state, **{name: np.zeros(size, bad_dtype)})
 
 
 def test_other_real_dtypes_are_cast_to_the_model_dtype(model, state):
@@ -109,14 +113,14 @@ def test_external_forces_wrong_shape(model, state):
 # ---- non-finite values -------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("kernel", KERNELS)
+@pytest.mark.parametrize("kernel", kernels("dynamics"))
 def test_nan_in_state_propagates(kernel, model, state):
     """A NaN anywhere in an input shows in the output: never a finite wrong answer."""
-    for name in KERNELS[kernel]:
+    for name in kernel_of(kernel).state_args:
         for k in range(len(state[name])):
             x = np.array(state[name], copy=True)
             x[k] = np.nan
-            out = _call(kernel, model, state, **{name: x})
+            out = call(kernel, model, state, **{name: x})
             leaves = jax.tree_util.tree_leaves(out)
             assert any(not np.all(np.isfinite(leaf)) for leaf in leaves), (
                 f"{kernel}: NaN in {name}[{k}] gave a finite result")

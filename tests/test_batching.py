@@ -7,14 +7,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from models import get, random_state
+from models import get, stacked_states
 
 import jaxdyn
-
-
-def _states(model, n, seed=0):
-    rows = [random_state(model, seed + k) for k in range(n)]
-    return [np.stack(x) for x in zip(*rows)]
 
 
 def test_chunked_equals_vmap_and_compiles_once():
@@ -27,7 +22,7 @@ def test_chunked_equals_vmap_and_compiles_once():
                 "M": jaxdyn.mass_matrix(model, q)}
 
     run = jaxdyn.chunked(tau, chunk_size=8)
-    q, qd, qdd, _ = _states(model, 29)  # 3 full chunks and a partial one
+    q, qd, qdd, _ = stacked_states(model, range(29))  # 3 full chunks and a partial one
     ref = jax.vmap(tau)(q, qd, qdd)
     traces.clear()
     out = run(q, qd, qdd)
@@ -52,7 +47,7 @@ def test_chunked_errors():
 
 def test_map_batched_equals_vmap_under_jit_and_grad():
     model = get("double_pendulum", np.float64)
-    q, qd, _, tau = (jnp.asarray(x) for x in _states(model, 10, 3))
+    q, qd, _, tau = (jnp.asarray(x) for x in stacked_states(model, range(3, 13)))
 
     def fd(q, qd, tau):
         return jaxdyn.forward_dynamics(model, q, qd, tau)

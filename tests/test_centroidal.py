@@ -10,28 +10,24 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import assert_close
-from models import get, random_state
-from reference import PinocchioMap, erd_path, pinocchio_model_from
+from helpers import assert_close
+from models import get, pinocchio_model, random_state, robots
+from reference import PinocchioMap
 
 import jaxdyn
 from jaxdyn import centroidal
 
 pin = pytest.importorskip("pinocchio")
 
-ROBOTS = ("solo12", "talos", "mixed_tree")
+#: The floating-base robots compared with Pinocchio: the mixed tree (every joint type, through
+#: Pinocchio's API), Solo12 and TALOS (URDFs).
+ROBOTS = robots("floating", "pinocchio")
 
 
 @functools.cache
 def _robot(name):
     """(jaxdyn model float64, Pinocchio model)."""
-    if name == "mixed_tree":  # ball, free, revolute, prismatic joints
-        model = get("mixed_tree")
-        return model, pinocchio_model_from(model)
-    rel = {"solo12": "solo_description/robots/solo12.urdf",
-           "talos": "talos_data/robots/talos_reduced.urdf"}[name]
-    model = jaxdyn.load_urdf(erd_path(rel), floating_base=True, dtype=np.float64)
-    return model, pin.buildModelFromUrdf(erd_path(rel), pin.JointModelFreeFlyer())
+    return get(name), pinocchio_model(name)
 
 
 LIN_ANG = np.array([3, 4, 5, 0, 1, 2])  # Pinocchio's [linear; angular] rows -> jaxdyn's
@@ -76,7 +72,7 @@ def test_centroidal_quantities_match_pinocchio(name, dtype):
                      rtol, what="dA_G qd")
 
 
-@pytest.mark.parametrize("name", ["talos", "mixed_tree"])
+@pytest.mark.parametrize("name", ROBOTS)
 def test_centroidal_identities(name):
     """h_G is the sum of the bodies' momenta about the centre of mass; A_G qdd + dA_G qd is
     d h_G / dt along the motion (jvp) and, whatever the joint torques, equals the gravity

@@ -8,7 +8,7 @@ P = m1 g L1 s1 + m2 g (L1 s1 + L2 s12), so g(theta) = dP/dtheta =
 import jax
 import numpy as np
 import pytest
-from conftest import assert_close
+from helpers import assert_close
 
 import jaxdyn
 

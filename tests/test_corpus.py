@@ -19,7 +19,7 @@ import corpus
 import jax
 import numpy as np
 import pytest
-from conftest import memory_mappings
+from helpers import memory_mappings
 
 import jaxdyn
 

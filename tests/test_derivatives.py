@@ -6,8 +6,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from models import get, random_state
-from reference import PinocchioMap, erd_path
+from models import get, pinocchio_model, random_state, robots
+from reference import PinocchioMap
 
 import jaxdyn
 
@@ -24,7 +24,7 @@ def _autodiff(model, q, qd, qdd, tau, f_ext):
     return jac(jaxdyn.inverse_dynamics, qdd), jac(jaxdyn.forward_dynamics, tau)
 
 
-@pytest.mark.parametrize("name", ["mixed_tree", "planar_2r"])
+@pytest.mark.parametrize("name", robots("small", "sample"))
 def test_match_autodiff_through_the_kernels(name):
     model = get(name, np.float64)
     for seed in range(2):
@@ -53,17 +53,11 @@ def test_float32_matches_float64():
             assert err < 1e-4, err
 
 
-ROBOTS = [("panda", "panda_description/urdf/panda.urdf", False),
-          ("solo12", "solo_description/robots/solo12.urdf", True)]
-
-
-@pytest.mark.parametrize("rel,floating", [r[1:] for r in ROBOTS], ids=[r[0] for r in ROBOTS])
-def test_match_pinocchio(rel, floating):
+@pytest.mark.parametrize("name", robots("pinocchio", "urdf", "sample"))
+def test_match_pinocchio(name):
     pin = pytest.importorskip("pinocchio")
-    path = erd_path(rel)
-    model = jaxdyn.load_urdf(path, floating_base=floating, ignore_mimic=True)
-    pm_model = (pin.buildModelFromUrdf(path, pin.JointModelFreeFlyer()) if floating
-                else pin.buildModelFromUrdf(path))
+    model = get(name)
+    pm_model = pinocchio_model(name)
     pm = PinocchioMap(model, pm_model)
     data = pm_model.createData()
     sym = lambda A: np.triu(A) + np.triu(A, 1).T

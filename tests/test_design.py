@@ -7,7 +7,8 @@ import jax.extend as jex
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from models import get, random_state
+from kernel_registry import call, kernels
+from models import get, stacked_states
 
 import jaxdyn
 from jaxdyn import compute, dynamics
@@ -59,32 +60,22 @@ def test_inverse_dynamics_jaxpr_is_independent_of_bodies(shape):
     assert unrolled_large > 5 * unrolled_small  # the guard can fail
 
 
-KERNELS = {
-    "inverse_dynamics": lambda m, q, qd, x: jaxdyn.inverse_dynamics(m, q, qd, x),
-    "mass_matrix": lambda m, q, qd, x: jaxdyn.mass_matrix(m, q),
-    "forward_dynamics": lambda m, q, qd, x: jaxdyn.forward_dynamics(m, q, qd, x),
-    "bias_forces": lambda m, q, qd, x: jaxdyn.bias_forces(m, q, qd),
-    "inverse_dynamics_derivatives":
-        lambda m, q, qd, x: jaxdyn.inverse_dynamics_derivatives(m, q, qd, x),
-    "forward_dynamics_derivatives":
-        lambda m, q, qd, x: jaxdyn.forward_dynamics_derivatives(m, q, qd, x),
-}
-
-
-@pytest.mark.parametrize("kernel", KERNELS)
+@pytest.mark.parametrize("kernel", kernels("compile_once"))
 def test_one_compilation_per_structure(kernel):
     """New state values, a batch of the same size and a model with other numbers reuse one
     compiled program; only a new batch size or dtype compiles again."""
     model = get("double_pendulum", np.float64)
     traces = []
 
+    def one(m, q, qd, x):  # x: qdd or tau, whichever the kernel takes
+        return call(kernel, m, {"q": q, "qd": qd, "qdd": x, "tau": x})
+
     def batched(m, q, qd, x):
         traces.append(1)
-        return jax.vmap(KERNELS[kernel], in_axes=(None, 0, 0, 0))(m, q, qd, x)
+        return jax.vmap(one, in_axes=(None, 0, 0, 0))(m, q, qd, x)
 
     fn = jax.jit(batched)
-    states = [random_state(model, s) for s in range(6)]
-    q, qd, _, x = (np.stack([s[k] for s in states]) for k in range(4))
+    q, qd, _, x = stacked_states(model, range(6))
     fn(model, q, qd, x)
     fn(model, q[::-1], qd[::-1], x[::-1])
     fn(model.replace(mass=1.5 * model.mass, damping=model.damping + 0.1), q, qd, x)

@@ -11,7 +11,7 @@ does not:
 * ``test_random_parameters_*``: fixed topologies with every joint type; hypothesis draws every
   number of the model (masses, centres of mass, inertias, axes, placements, armature,
   gravity) and the state, compiled once. Checked: RNEA == Euler-Lagrange (autodiff of the
-  Lagrangian, ``test_lagrangian``) and ID, M, FD against MJX.
+  Lagrangian, ``jaxdyn.euler_lagrange_torques``) and ID, M, FD against MJX.
 
 ``derandomize=True``: CI runs the same examples every time (the database is off);
 ``HYPOTHESIS_PROFILE=explore`` draws 20 times as many new ones (about 10 minutes).
@@ -30,10 +30,10 @@ from hypothesis import strategies as st
 from reference import (
     MujocoMap,
     disable_constraints_and_passive,
+    mjx_quantities,
     pinocchio_model_from,
     pinocchio_reference,
 )
-from test_lagrangian import euler_lagrange_torques
 
 import jaxdyn
 from jaxdyn.builder import rpy_matrix
@@ -168,7 +168,8 @@ def parameters(draw, parents, joint_types):
 
 
 def _both_sides(model, q, qd, qdd):
-    return euler_lagrange_torques(model, q, qd, qdd), jaxdyn.inverse_dynamics(model, q, qd, qdd)
+    return (jaxdyn.euler_lagrange_torques(model, q, qd, qdd),
+            jaxdyn.inverse_dynamics(model, q, qd, qdd))
 
 
 _el_and_rnea = jax.jit(_both_sides)
@@ -191,9 +192,7 @@ def test_random_parameters_euler_lagrange(name, parents, joint_types):
 def test_random_parameters_mjx(name, parents, joint_types):
     mujoco = pytest.importorskip("mujoco")
     mjx = pytest.importorskip("mujoco.mjx")
-    from test_mjx import _mjx_quantities
-
-    mjx_fn = jax.jit(_mjx_quantities)
+    mjx_fn = jax.jit(mjx_quantities)
 
     @settings(max_examples=6 * SCALE)
     @given(data=st.data())

@@ -1,17 +1,19 @@
 """Derivatives: forward and reverse mode against central differences
-(``conftest.check_derivatives``) with respect to the state AND the model parameters; finite
+(``helpers.check_derivatives``) with respect to the state AND the model parameters; finite
 derivatives at singular-looking configurations (q = 0, identity quaternions, zero velocity)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import check_derivatives
-from models import get, random_state
+from helpers import check_derivatives
+from kernel_registry import call
+from kernel_registry import names as kernel_names
+from models import get, random_state, robots
 
 import jaxdyn
 
-MODELS = ["mixed_tree"]  # every joint type, free base included
+MODELS = robots("all_joints")  # every joint type, free base included
 
 
 def _state(name, seed=0):
@@ -57,23 +59,11 @@ def test_inverse_dynamics_is_linear_in_inertial_parameters():
 
 
 def _all_kernels(model, q, qd, a, f_ext, dt):
-    """Every public kernel's outputs, flattened into one vector (``a``: qdd for ID, tau for
-    FD)."""
-    outs = [
-        jaxdyn.inverse_dynamics(model, q, qd, a, f_ext),
-        jaxdyn.forward_dynamics(model, q, qd, a, f_ext),
-        jaxdyn.forward_dynamics_cholesky(model, q, qd, a, f_ext),
-        jaxdyn.mass_matrix(model, q),
-        jaxdyn.bias_forces(model, q, qd),
-        jaxdyn.gravity_forces(model, q),
-        jaxdyn.coriolis_forces(model, q, qd),
-        jaxdyn.joint_damping_forces(model, qd),
-        *jaxdyn.forward_kinematics(model, q),
-        *jaxdyn.frame_poses(model, q),
-        jaxdyn.body_velocities(model, q, qd),
-        jaxdyn.integrate_configuration(model, q, qd, dt),
-    ]
-    return jnp.concatenate([jnp.ravel(x) for x in outs])
+    """Every output of the registry's ``singular`` kernels (with ``f_ext`` where they take
+    it), flattened into one vector (``a``: qdd for ID, tau for FD)."""
+    state = {"q": q, "qd": qd, "qdd": a, "tau": a, "f_ext": f_ext, "dt": dt}
+    outs = [call(k, model, state, f_ext=True) for k in kernel_names("singular")]
+    return jnp.concatenate([jnp.ravel(x) for x in jax.tree_util.tree_leaves(outs)])
 
 
 def _singular_states(model, rng):

@@ -5,16 +5,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import assert_close
-from models import NAMES, get, random_state
+from helpers import assert_close
+from models import get, robots, stacked_states
 
 import jaxdyn
 from jaxdyn import inertial
 
-ROBOTS = (*NAMES, "panda")
+ROBOTS = robots("small") + robots("arm")
 
 
 def _model(name, dtype):
+    """The test robot; the Panda with armature and damping (their regressor columns)."""
     if name == "panda":
         return jaxdyn.robots.panda(dtype, armature=0.2, damping=0.5)
     return get(name, dtype)
@@ -42,12 +43,11 @@ def test_regressor_reproduces_inverse_dynamics(name, dtype):
     """Y pi == inverse_dynamics (armature included), Y p == ID + viscous + Coulomb friction,
     and d tau / d pi by autodiff == Y's body columns."""
     model = _model(name, dtype)
-    states = [random_state(model, s) for s in range(3)]
-    q, qd, qdd = (jnp.asarray(np.stack([s[k] for s in states]), dtype) for k in range(3))
+    q, qd, qdd, _ = stacked_states(model, range(3), dtype)
     coulomb = jnp.linspace(0.1, 0.5, model.nv).astype(dtype)
     out = _batched(model, q, qd, qdd, coulomb)
     rtol = 1e-10 if dtype == np.float64 else 2e-5
-    for b in range(len(states)):
+    for b in range(len(q)):
         assert_close(out["Y_id"][b], out["id"][b], dtype, rtol=rtol, what=f"{name} Y pi")
         assert_close(out["Y_full"][b], out["full"][b], dtype, rtol=rtol,
                      what=f"{name} Y p with friction")
@@ -80,8 +80,7 @@ def test_base_parameters():
     Yfn = jax.jit(jax.vmap(jaxdyn.regressor, in_axes=(None, 0, 0, 0)))
 
     def stacked(seeds):
-        s = [random_state(model, k) for k in seeds]
-        q, qd, qdd = (np.stack([x[i] for x in s]) for i in range(3))
+        q, qd, qdd, _ = stacked_states(model, seeds)
         Y = np.asarray(Yfn(model, q, qd, qdd))
         return Y.reshape(-1, Y.shape[-1])
 

@@ -5,8 +5,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import assert_close
-from models import NAMES, get, random_state
+from helpers import assert_close
+from models import get, random_state, robots, stacked_states
 
 import jaxdyn
 
@@ -41,8 +41,7 @@ def results():
     def get_results(name, dtype):
         if (name, dtype) not in cache:
             model = get(name, dtype)
-            states = [random_state(model, s) for s in range(4)]
-            q, qd, qdd = (jnp.asarray(np.stack([s[k] for s in states]), dtype) for k in range(3))
+            q, qd, qdd, _ = stacked_states(model, range(4), dtype)
             f_ext = jnp.asarray(np.random.default_rng(5).normal(size=(4, model.nbodies, 6)), dtype)
             out = jax.jit(jax.vmap(_everything, in_axes=(None, 0, 0, 0, 0)))(model, q, qd, qdd,
                                                                            f_ext)
@@ -57,7 +56,7 @@ def _loose(dtype):
     return 1e-3 if dtype == np.float32 else 1e-9
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", robots("small"))
 def test_forward_inverse_round_trip(results, name, dtype):
     model, (q, qd, qdd, _), out = results(name, dtype)
     for b in range(q.shape[0]):
@@ -70,7 +69,7 @@ def test_forward_inverse_round_trip(results, name, dtype):
                      what="Cholesky FD with f_ext")
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", robots("small"))
 def test_terms_add_up(results, name, dtype):
     model, (q, qd, qdd, _), out = results(name, dtype)
     for b in range(q.shape[0]):
@@ -80,7 +79,7 @@ def test_terms_add_up(results, name, dtype):
         assert_close(out["h"][b], out["c"][b] + out["g"][b], dtype, what="h = c + g")
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", robots("small"))
 def test_mass_matrix_symmetric_positive_definite(results, name, dtype):
     model, _, out = results(name, dtype)
     for M in out["M"]:
@@ -88,7 +87,7 @@ def test_mass_matrix_symmetric_positive_definite(results, name, dtype):
         assert np.linalg.eigvalsh(M.astype(np.float64)).min() > 0
 
 
-@pytest.mark.parametrize("name", ["mixed_tree", "planar_2r"])
+@pytest.mark.parametrize("name", robots("small", "sample"))
 def test_external_force_is_jacobian_transpose(results, name):
     """h(f_ext) = h - J^T f_ext, with J^T f_ext from the virtual work of each body's twist:
     the generalised force of a body wrench F is d(V . F)/d qd (V linear in qd)."""

@@ -4,30 +4,15 @@ dynamics that trajectory optimisation uses."""
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import assert_close
-from models import get, random_state
+from helpers import assert_close, check_derivatives, initial_state, undamped
+from models import robots, stacked_states
 
 import jaxdyn
 from jaxdyn.integrators import METHODS
-
-
-@functools.cache
-def _robot(name, dtype):
-    """A test robot without damping (energy is then conserved)."""
-    model = jaxdyn.robots.panda(dtype) if name == "panda" else get(name, dtype)
-    return model.replace(damping=jnp.zeros(model.nv, dtype))
-
-
-def _state(model, seed=0, scale=0.5):
-    q, qd, _, _ = random_state(model, seed, scale)
-    return jnp.asarray(q, model.dtype), jnp.asarray(qd, model.dtype)
-
 
 #: Rollout length shared by the tests (one compilation per robot, dtype and method).
 STEPS = 250
@@ -41,7 +26,7 @@ def _energy(model, q, qd):
 # MuJoCo's integrators on a passive swing
 
 
-@pytest.mark.parametrize("name", ["panda", "mixed_tree_fixed", "mixed_tree"])
+@pytest.mark.parametrize("name", robots("swing"))
 def test_passive_swing_matches_mujoco(name, dtype):
     """250 steps of 2 ms from a random state without torques (the Panda swings ~2.9 rad):
     ``semi_implicit_euler`` against MuJoCo's Euler and ``rk4`` against MuJoCo's RK4, the same
@@ -49,11 +34,11 @@ def test_passive_swing_matches_mujoco(name, dtype):
     mujoco = pytest.importorskip("mujoco")
     from reference import MujocoMap, disable_constraints_and_passive
 
-    model = _robot(name, dtype)
+    model = undamped(name, dtype)
     mj = mujoco.MjModel.from_xml_string(jaxdyn.to_mjcf(model.astype(np.float64)))
     disable_constraints_and_passive(mj)
     mm = MujocoMap(model, mj)
-    q0, qd0 = _state(model, seed=3)
+    q0, qd0 = initial_state(model, seed=3)
     steps, dt = STEPS, 2e-3
     integrators = {"semi_implicit_euler": mujoco.mjtIntegrator.mjINT_EULER,
                    "rk4": mujoco.mjtIntegrator.mjINT_RK4}
@@ -111,7 +96,7 @@ def test_damped_euler_matches_mujoco(floating):
     mj.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
     mj.opt.timestep, steps, dt = 2e-3, 300, 2e-3
     mm = MujocoMap(model, mj)
-    q0, qd0 = _state(model, seed=4, scale=1.0)
+    q0, qd0 = initial_state(model, seed=4, scale=1.0)
     taus = jnp.asarray(np.random.default_rng(4).normal(size=(steps, model.nv)))
     q, qd = jax.device_get(jaxdyn.rollout(model, q0, qd0, taus, dt))
     d = mujoco.MjData(mj)
@@ -132,7 +117,7 @@ def test_blown_up_rollout_is_reported():
     """Under jaxdyn.checked, a rollout that becomes non-finite raises, naming the output and
     the first bad step; the stable method passes."""
     model = _stiff_arm(False)
-    q0, qd0 = _state(model, seed=4, scale=1.0)
+    q0, qd0 = initial_state(model, seed=4, scale=1.0)
     taus = jnp.zeros((400, model.nv))
     rollout = jaxdyn.checked(jaxdyn.rollout)
     with pytest.raises(ValueError, match=r"output \d \(q+d?\) of rollout is non-finite: first "
@@ -145,10 +130,8 @@ def test_blown_up_rollout_is_reported():
 def test_implicit_euler_step_gradients():
     """Derivatives of the implicit-damping step with respect to the state, the torques, dt
     and the damping, forward and reverse mode, against central differences (floating)."""
-    from conftest import check_derivatives
-
     model = _stiff_arm(True)
-    q0, qd0 = _state(model, seed=2, scale=0.5)
+    q0, qd0 = initial_state(model, seed=2, scale=0.5)
     tau = jnp.asarray(np.random.default_rng(2).normal(size=model.nv))
 
     def f(qd, tau, dt, damping):
@@ -163,7 +146,7 @@ def test_implicit_euler_step_gradients():
 # Energy and order of accuracy
 
 
-@pytest.mark.parametrize("name", ["panda", "mixed_tree"])
+@pytest.mark.parametrize("name", robots("integrators"))
 def test_rk4_conserves_energy(name, dtype):
     """No torques, no damping: RK4 with dt = 4 ms over 1 s. The drift of the total energy,
     relative to |K| + |P|, stays below 1e-6 in float64 (measured 2.1e-7 on the Panda, whose
@@ -171,8 +154,8 @@ def test_rk4_conserves_energy(name, dtype):
     Panda, fourth order). In float32 it stays below 1e-3 (measured 1.2e-6 and 1.0e-4): on the
     mixed tree that is float32 rounding of q accumulating (it doubles with twice the steps
     over the same time), not the method."""
-    model = _robot(name, dtype)
-    q0, qd0 = _state(model)
+    model = undamped(name, dtype)
+    q0, qd0 = initial_state(model)
     q, qd = jaxdyn.rollout(model, q0, qd0, jnp.zeros((STEPS, model.nv), dtype), 4e-3,
                            method="rk4")
     energy = jax.vmap(lambda q, qd: _energy(model, q, qd))(q, qd)
@@ -188,8 +171,8 @@ def test_order_of_accuracy(method, order):
     """Local error of one step, on the floating mixed tree (every joint type): halving dt
     divides it by 2^(order + 1) (4 for Euler, 32 for RK4). The reference is 16 RK4 steps of
     dt / 16. RK4 stays fourth order with ball and free joints because of the dexp^-1 map."""
-    model = _robot("mixed_tree", np.float64)
-    q0, qd0 = _state(model, seed=1, scale=2.0)
+    model = undamped("mixed_tree", np.float64)
+    q0, qd0 = initial_state(model, seed=1, scale=2.0)
     tau = jnp.asarray(np.random.default_rng(0).normal(size=model.nv))
 
     def local_error(dt):
@@ -237,9 +220,9 @@ def test_lone_free_body_keeps_its_world_velocity(dtype):
 def test_vmap_over_states_torques_and_models():
     """vmap of rollout over initial states, torque sequences and models (masses scaled) gives
     the rollouts one by one."""
-    model = _robot("mixed_tree", np.float64)
+    model = undamped("mixed_tree", np.float64)
     rng = np.random.default_rng(4)
-    states = [_state(model, seed=s) for s in range(3)]
+    states = [initial_state(model, seed=s) for s in range(3)]
     q0 = jnp.stack([s[0] for s in states])
     qd0 = jnp.stack([s[1] for s in states])
     taus = jnp.asarray(rng.normal(size=(3, 10, model.nv)))
@@ -259,12 +242,12 @@ def test_vmap_over_states_torques_and_models():
 
 
 @pytest.mark.parametrize("method", ["semi_implicit_euler", "semi_implicit_euler_explicit_damping"])
-@pytest.mark.parametrize("name", ["panda", "mixed_tree"])
+@pytest.mark.parametrize("name", robots("integrators"))
 def test_euler_torques_invert_the_rollout(name, method, dtype):
     """euler_torques(rollout(taus)) == taus: the torques that make semi-implicit Euler pass
     through given configurations (damping included, implicit or explicit)."""
-    model = _robot(name, dtype).replace(damping=jnp.full(_robot(name, dtype).nv, 0.2, dtype))
-    q0, qd0 = _state(model, seed=5)
+    model = undamped(name, dtype).replace(damping=jnp.full(undamped(name, dtype).nv, 0.2, dtype))
+    q0, qd0 = initial_state(model, seed=5)
     taus = jnp.asarray(np.random.default_rng(5).normal(size=(STEPS, model.nv)), dtype)
     q, qd = jaxdyn.rollout(model, q0, qd0, taus, 0.01, method=method)
     taus_back, qd_back = jaxdyn.euler_torques(model, q, qd0, 0.01, method=method)
@@ -274,9 +257,8 @@ def test_euler_torques_invert_the_rollout(name, method, dtype):
 
 
 def test_trajectory_inverse_dynamics_is_inverse_dynamics_per_sample():
-    model = _robot("mixed_tree", np.float64)
-    states = [random_state(model, s) for s in range(4)]
-    q, qd, qdd = (jnp.asarray(np.stack([s[i] for s in states])) for i in range(3))
+    model = undamped("mixed_tree", np.float64)
+    q, qd, qdd, _ = stacked_states(model, range(4), np.float64)
     tau = jaxdyn.trajectory_inverse_dynamics(model, q, qd, qdd)
     for i in range(4):
         np.testing.assert_allclose(tau[i], jaxdyn.inverse_dynamics(model, q[i], qd[i], qdd[i]),
@@ -286,7 +268,7 @@ def test_trajectory_inverse_dynamics_is_inverse_dynamics_per_sample():
 def test_difference_configuration_inverts_integration(dtype):
     """integrate(q0, difference(q0, q1) ...) == q1, for rotations up to ~pi, and a quaternion
     and its negative give the same velocity."""
-    model = _robot("mixed_tree", dtype)
+    model = undamped("mixed_tree", dtype)
     for seed in range(3):
         q0 = jaxdyn.random_configuration(model, jax.random.PRNGKey(seed))
         q1 = jaxdyn.random_configuration(model, jax.random.PRNGKey(seed + 10))
@@ -306,7 +288,7 @@ def test_difference_configuration_inverts_integration(dtype):
 
 
 def test_bad_input_is_named():
-    model = _robot("double_pendulum", np.float64)
+    model = undamped("double_pendulum", np.float64)
     q, qd = jnp.zeros(2), jnp.zeros(2)
     with pytest.raises(ValueError, match="unknown integration method 'rk45'"):
         jaxdyn.step(model, q, qd, qd, 0.01, method="rk45")

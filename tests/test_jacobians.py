@@ -6,9 +6,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import assert_close
-from models import get, random_state
-from reference import MujocoMap, PinocchioMap, erd_path
+from helpers import assert_close
+from models import cases, get, pinocchio_model, random_state, robot, robots, stacked_states
+from reference import MujocoMap, PinocchioMap
 
 import jaxdyn
 from jaxdyn.jacobians import REFERENCES
@@ -46,21 +46,19 @@ def _autodiff_checks(model, q, qd, qdd, target):
     return out
 
 
-@pytest.mark.parametrize("name, dtype", [("mixed_tree", np.float32), ("mixed_tree", np.float64),
-                                         ("planar_2r", np.float64), ("panda", np.float32)],
-                         ids=["mixed_tree-float32", "mixed_tree-float64", "planar_2r-float64",
-                              "panda-float32"])
+@pytest.mark.parametrize("name, dtype", cases(
+    ("mixed_tree", np.float32), ("mixed_tree", np.float64), ("planar_2r", np.float64),
+    ("panda", np.float32)))
 def test_against_autodiff_of_kinematics(name, dtype):
     """Every joint type is in the (floating) mixed tree, checked in both dtypes; the 2R and
     the Panda are chains, one dtype each (the same code; compile time is the cost)."""
-    model = jaxdyn.robots.panda(dtype=dtype) if name == "panda" else get(name, dtype)
+    model = get(name, dtype)
     target = model.frame_names[-1]
-    states = [random_state(model, s) for s in range(2)]
-    q, qd, qdd = (jnp.asarray(np.stack([s[k] for s in states]), dtype) for k in range(3))
+    q, qd, qdd, _ = stacked_states(model, range(2), dtype)
     fn = jax.jit(jax.vmap(_autodiff_checks, in_axes=(None, 0, 0, 0, None)),
                  static_argnums=4)
     out = jax.tree_util.tree_map(np.asarray, fn(model, q, qd, qdd, target))
-    for b in range(len(states)):
+    for b in range(len(q)):
         lwa = out["local_world_aligned"]
         assert_close(lwa["J"][b], out["J_lwa_autodiff"][b], dtype, what=f"{name} J vs autodiff")
         assert_close(out["point"][b], lwa["J"][b][3:], dtype, what="point Jacobian")
@@ -75,18 +73,10 @@ def test_against_autodiff_of_kinematics(name, dtype):
                          what=f"{name} {ref} Jdot qd == A - J qdd")
 
 
-PIN_ROBOTS = [("panda", "panda_description/urdf/panda.urdf", False, "panda_hand"),
-              ("solo12", "solo_description/robots/solo12.urdf", True, "FL_FOOT")]
-
-
-@pytest.mark.parametrize("rel,floating,frame", [r[1:] for r in PIN_ROBOTS],
-                         ids=[r[0] for r in PIN_ROBOTS])
-def test_against_pinocchio(rel, floating, frame):
+@pytest.mark.parametrize("name", robots("pinocchio", "urdf", "sample"))
+def test_against_pinocchio(name):
     pin = pytest.importorskip("pinocchio")
-    path = erd_path(rel)
-    model = jaxdyn.load_urdf(path, floating_base=floating, ignore_mimic=True)
-    pmodel = (pin.buildModelFromUrdf(path, pin.JointModelFreeFlyer()) if floating
-              else pin.buildModelFromUrdf(path))
+    model, pmodel, frame = get(name), pinocchio_model(name), robot(name).frame
     pm, data = PinocchioMap(model, pmodel), pmodel.createData()
     fid = pmodel.getFrameId(frame)
     swap = np.block([[np.zeros((3, 3)), np.eye(3)], [np.eye(3), np.zeros((3, 3))]])
@@ -115,7 +105,7 @@ def test_against_pinocchio(rel, floating, frame):
 
 def test_against_mujoco_mj_jac():
     mujoco = pytest.importorskip("mujoco")
-    model = jaxdyn.robots.panda(np.float64)
+    model = get("panda")
     mj = mujoco.MjModel.from_xml_string(jaxdyn.to_mjcf(model))
     data = mujoco.MjData(mj)
     mm = MujocoMap(model, mj)

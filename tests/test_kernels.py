@@ -8,55 +8,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import assert_close
-from models import _inertia, random_state
+from helpers import assert_close
+from models import get, random_inertia, random_state, robots, stacked_states
 
 import jaxdyn
 from jaxdyn import chains, dynamics, kernels, soa, spatial
 
-
-def _tree(kind: str, dtype):
-    rng = np.random.default_rng({"branchy": 3, "floating": 4, "two_free": 5, "three": 6}[kind])
-
-    def body(**kw):
-        kw.setdefault("mass", float(rng.uniform(0.5, 2.0)))
-        kw.setdefault("com", rng.normal(size=3) * 0.1)
-        kw.setdefault("inertia", _inertia(rng))
-        kw.setdefault("xyz", rng.normal(size=3) * 0.2)
-        kw.setdefault("rpy", rng.normal(size=3))
-        return kw
-
-    def axis():
-        a = rng.normal(size=3)
-        return a / np.linalg.norm(a)
-
-    b = jaxdyn.ModelBuilder(gravity=(0.1, -0.2, -9.81), source=kind)
-    if kind == "three":  # three bodies: per-body arrays of shape (3, 3) must not be matrices
-        b.add_body("a", joint="revolute", axis=axis(), **body())
-        b.add_body("b", parent="a", joint="prismatic", axis=axis(), **body())
-        b.add_body("c", parent="a", joint="revolute", axis=(0, 0, 1), **body())
-        return b.build(dtype)
-    root = "free" if kind in ("floating", "two_free") else "revolute"
-    placement = dict(xyz=(0, 0, 0), rpy=(0, 0, 0)) if root == "free" else {}
-    b.add_body("base", joint=root, axis=axis(), armature=0.1, **body(**placement))
-    joints = ["revolute", "prismatic", "continuous", "revolute", "revolute", "prismatic"]
-    parents = ["base", "l0", "l1", "l1", "base", "l4"]  # branches at l1 and at the base
-    for i, (jt, parent) in enumerate(zip(joints, parents)):
-        b.add_body(f"l{i}", parent=parent, joint=jt, axis=axis(), armature=0.01 * i, **body())
-    b.add_body("tip", parent="l5", joint="fixed", **body())
-    b.add_body("single", parent="l3", joint="revolute", axis=axis(), **body())
-    if kind == "two_free":
-        b.add_body("ball2", joint="free", **body(xyz=(0, 0, 0), rpy=(0, 0, 0)))
-        b.add_body("ball2_arm", parent="ball2", joint="revolute", axis=axis(), **body())
-    return b.build(dtype)
-
-
-KINDS = ("branchy", "floating", "two_free", "three")
+#: Trees that exercise every path of jaxdyn.chains (models.chain_tree).
+KINDS = robots("chain_paths")
 
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_chain_kernels_match_general_kernels(kind, dtype):
-    model = _tree(kind, dtype)
+    model = get(kind, dtype)
     assert kernels.supports(model)
     f_ext = np.random.default_rng(1).normal(size=(model.nbodies, 6))
     for seed in range(2):
@@ -78,7 +42,7 @@ def test_analytic_rnea_derivatives_match_autodiff(kind, dtype):
     """Carpentier & Mansard's recursions (kernels.rnea_derivatives) against forward-mode
     autodiff of the general RNEA in the tangent space of q, with and without external
     wrenches, and their mass matrix against the general CRBA."""
-    model = _tree(kind, dtype)
+    model = get(kind, dtype)
     f_ext = jnp.asarray(np.random.default_rng(2).normal(size=(model.nbodies, 6)), dtype)
     general = lambda m, *a: dynamics._rnea_general(m, *a)
 
@@ -107,9 +71,8 @@ def test_analytic_rnea_derivatives_match_autodiff(kind, dtype):
 
 def test_batched_and_differentiated_kernels_match(dtype=np.float64):
     """vmap and grad through the scans with a stash agree with the general kernels."""
-    model = _tree("two_free", dtype)
-    states = [random_state(model, s) for s in range(4)]
-    q, qd, qdd, _ = (jnp.asarray(np.stack([s[k] for s in states])) for k in range(4))
+    model = get("chain_two_free", dtype)
+    q, qd, qdd, _ = stacked_states(model, range(4), np.float64)
     new = jax.jit(jax.vmap(lambda *a: kernels.rnea(model, *a)))(q, qd, qdd)
     old = jax.jit(jax.vmap(lambda *a: dynamics._rnea_general(model, *a)))(q, qd, qdd)
     assert_close(new, old, dtype)
@@ -129,7 +92,7 @@ def test_batched_and_differentiated_kernels_match(dtype=np.float64):
 
 def test_plan_layout():
     """Slots follow chains; roots read the stash, branches write it."""
-    model = _tree("branchy", np.float64)
+    model = get("chain_branchy", np.float64)
     p = chains.plan(model.parents, model.joint_types)
     names = [model.body_names[b] for b in p.slot_body]
     assert sorted(names) == sorted(model.body_names)
@@ -155,7 +118,7 @@ def test_scalar_transforms_match_matrices():
     split = lambda v: (tuple(jnp.asarray(v[:3])), tuple(jnp.asarray(v[3:])))
     np.testing.assert_allclose(as6(soa.motion_to_child(X, split(m))), X6 @ m, atol=1e-12)
     np.testing.assert_allclose(as6(soa.force_to_parent(X, split(m))), X6.T @ m, atol=1e-12)
-    mass, com, Ic = 1.3, rng.normal(size=3) * 0.2, _inertia(rng)
+    mass, com, Ic = 1.3, rng.normal(size=3) * 0.2, random_inertia(rng)
     I6 = np.asarray(spatial.spatial_inertia(mass, jnp.asarray(com), jnp.asarray(Ic)))
     I = soa.body_inertia(jnp.asarray(mass), soa.from_array(jnp.asarray(com)),
                          soa.from_matrix(jnp.asarray(Ic)))

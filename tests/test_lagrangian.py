@@ -6,27 +6,22 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import assert_close
-from models import get, random_state
+from helpers import assert_close
+from models import get, random_state, robots, stacked_states
 
 import jaxdyn
 from jaxdyn.lagrange import velocity_from_qdot
 
 # Every joint type (free, revolute, continuous, prismatic, ball, folded fixed) and the seed's
 # arm; fixed-base trees are covered by the other reference tests.
-MODELS = ("planar_2r", "mixed_tree")
-
-
-kinetic_energy = jaxdyn.kinetic_energy
-potential_energy = jaxdyn.potential_energy
-euler_lagrange_torques = jaxdyn.euler_lagrange_torques
+MODELS = robots("small", "sample")
 
 
 def _both_sides(model, q, qd, qdd):
     return {
-        "tau_el": euler_lagrange_torques(model, q, qd, qdd),
+        "tau_el": jaxdyn.euler_lagrange_torques(model, q, qd, qdd),
         "tau_rnea": jaxdyn.inverse_dynamics(model, q, qd, qdd),
-        "hessian_K": jax.hessian(kinetic_energy, argnums=2)(model, q, qd),
+        "hessian_K": jax.hessian(jaxdyn.kinetic_energy, argnums=2)(model, q, qd),
         "M": jaxdyn.mass_matrix(model, q),
     }
 
@@ -36,24 +31,23 @@ def test_newton_euler_equals_lagrangian(name, dtype):
     """RNEA == Euler-Lagrange torques, and CRBA's M == the Hessian of K in qd, on a batch of
     random states (one compile per model and dtype)."""
     model = get(name, dtype)
-    states = [random_state(model, seed) for seed in range(3)]
-    q, qd, qdd = (jnp.asarray(np.stack([s[k] for s in states]), dtype) for k in range(3))
+    q, qd, qdd, _ = stacked_states(model, range(3), dtype)
     out = jax.jit(jax.vmap(_both_sides, in_axes=(None, 0, 0, 0)))(model, q, qd, qdd)
     rtol = 1e-4 if dtype == np.float32 else 1e-10
-    for b in range(len(states)):
+    for b in range(len(q)):
         assert_close(out["tau_rnea"][b], out["tau_el"][b], dtype, rtol=rtol,
                      what=f"{name} RNEA vs Euler-Lagrange")
         assert_close(out["M"][b], out["hessian_K"][b], dtype, rtol=rtol,
                      what=f"{name} M vs d2K/dqd2")
 
 
-@pytest.mark.parametrize("name", ["planar_2r", "double_pendulum"])
+@pytest.mark.parametrize("name", robots("small", "no_quaternions"))
 def test_gravity_is_gradient_of_potential_energy(name, dtype):
     """g = dP/dq directly (no chart needed without quaternions)."""
     model = get(name, dtype)
     q = jnp.asarray(random_state(model, 4)[0], dtype)
-    assert_close(jaxdyn.gravity_forces(model, q), jax.grad(potential_energy, argnums=1)(model, q),
-                 dtype, what=f"{name} g vs dP/dq")
+    dP_dq = jax.grad(jaxdyn.potential_energy, argnums=1)(model, q)
+    assert_close(jaxdyn.gravity_forces(model, q), dP_dq, dtype, what=f"{name} g vs dP/dq")
 
 
 def test_energies_match_the_seed_closed_forms(dtype):

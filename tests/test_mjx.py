@@ -25,9 +25,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-import test_mujoco as tm
-from conftest import assert_close
-from reference import MujocoMap, jaxdyn_quantities
+from helpers import assert_close
+from models import get, mujoco_model, random_batch, robots
+from reference import MujocoMap, jaxdyn_quantities, mjx_quantities
 
 mujoco = pytest.importorskip("mujoco")
 mjx = pytest.importorskip("mujoco.mjx")
@@ -36,25 +36,16 @@ NSTATES = 4
 # (The Panda is compared with MuJoCo C in test_mujoco.py; MJX took 70 s per dtype to compile
 # it, the largest single cost of the suite.)
 RTOL = {np.float64: 1e-9, np.float32: 1e-4}
-#: (model, dtype) pairs: one dtype for all but Solo12 (floating base, both). MJX's compile is
-#: the cost, and every model is compared with MuJoCo C in both dtypes (test_mujoco.py).
-CASES = [("planar_2r", np.float64), ("ur5", np.float32), ("solo12_floating", np.float32),
-         ("solo12_floating", np.float64), ("tree20_floating_s2", np.float32)]
+#: (model, dtype) pairs: the registry's ``mjx`` robots in their ``mjx`` dtypes, one dtype for
+#: all but Solo12 (floating base, both). MJX's compile is the cost, and every model is
+#: compared with MuJoCo C in both dtypes (test_mujoco.py).
+CASES = robots("mjx", dtypes="mjx")
 
 
 _jaxdyn_batched = jax.jit(jax.vmap(jaxdyn_quantities, in_axes=(None, 0, 0, 0, 0)))
 
 
-def _mjx_quantities(mx, qpos, qvel, qacc, qfrc_applied):
-    """MJX's inverse dynamics, full mass matrix, bias forces and forward dynamics at one
-    state (MuJoCo's coordinates)."""
-    d = mjx.make_data(mx).replace(qpos=qpos, qvel=qvel, qacc=qacc)
-    di = mjx.inverse(mx, d)
-    df = mjx.forward(mx, d.replace(qfrc_applied=qfrc_applied))
-    return di.qfrc_inverse, mjx.full_m(mx, di), di.qfrc_bias, df.qacc
-
-
-_mjx_batched = jax.jit(jax.vmap(_mjx_quantities, in_axes=(None, 0, 0, 0, 0)))
+_mjx_batched = jax.jit(jax.vmap(mjx_quantities, in_axes=(None, 0, 0, 0, 0)))
 
 
 def _x64(dtype):
@@ -63,14 +54,14 @@ def _x64(dtype):
 
 @pytest.fixture(scope="module")
 def case(request):
-    model, _, mj_model, _ = tm._case(request.param)  # constraints and passive disabled
-    states = tm._random_states(model, 10, NSTATES)
+    model = get(request.param)
+    mj_model = mujoco_model(request.param)  # to_mjcf, constraints and passive disabled
+    states = random_batch(model, 10, NSTATES)
     return {"name": request.param, "model": model, "mj": mj_model, "states": states,
             "map": MujocoMap(model, mj_model)}
 
 
-@pytest.mark.parametrize("case, dtype", CASES, indirect=["case"],
-                         ids=[f"{m}-{np.dtype(d).name}" for m, d in CASES])
+@pytest.mark.parametrize("case, dtype", CASES, indirect=["case"])
 def test_jaxdyn_matches_mjx(case, dtype):
     model, mj_model, mm = case["model"], case["mj"], case["map"]
     states = tuple(np.asarray(x, dtype=dtype) for x in case["states"][:4])

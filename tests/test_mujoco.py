@@ -10,11 +10,12 @@ Both sides always use the SAME MuJoCo model:
 (d) the UR5 of example-robot-data through jaxdyn's URDF loader, against MuJoCo's own URDF
     importer (geometry stripped: MuJoCo needs no mesh then).
 
-Compared at random states (``q`` from ``jaxdyn.random_configuration``, ``qd``, ``qdd``,
-``tau`` ~ N(0, 1)): inverse dynamics, mass matrix, bias forces, forward dynamics, the same
-two with external wrenches (jaxdyn ``f_ext`` against MuJoCo's ``xfrc_applied``), body and
-site poses. MuJoCo's conventions are converted by ``tests/reference.py``. jaxdyn's kernels
-run once per model and dtype: one jitted function returns everything for a vmapped batch.
+Compared at random states (``models.random_batch``: ``q`` from ``jaxdyn.random_configuration``,
+``qd``, ``qdd``, ``tau`` ~ N(0, 1)): inverse dynamics, mass matrix, bias forces, forward
+dynamics, the same two with external wrenches (jaxdyn ``f_ext`` against MuJoCo's
+``xfrc_applied``), body and site poses. MuJoCo's conventions are converted by
+``tests/reference.py``. jaxdyn's kernels run once per model and dtype: one jitted function
+returns everything for a vmapped batch.
 """
 
 from __future__ import annotations
@@ -26,7 +27,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import assert_close
+from helpers import assert_close
+from models import UR5, get, random_batch
+from models import names as robot_names
 from reference import (
     MujocoMap,
     disable_constraints_and_passive,
@@ -45,34 +48,12 @@ RTOL = {np.float64: 1e-9, np.float32: 1e-4}
 NSTATES = 3
 QUANTITIES = ("inverse_dynamics", "mass_matrix", "bias_forces", "forward_dynamics")
 ALL_1DOF_AND_BALL = ("revolute", "continuous", "prismatic", "ball")
-UR5 = "ur_description/urdf/ur5_robot.urdf"
-SOLO12 = "solo_description/robots/solo12.urdf"
-
-
-def _ur5():
-    urdf = pytest.importorskip("jaxdyn.io.urdf")
-    return urdf.load_urdf(erd_path(UR5), dtype=np.float64)
-
-
-def _solo12():
-    """A floating-base quadruped from example-robot-data."""
-    urdf = pytest.importorskip("jaxdyn.io.urdf")
-    return urdf.load_urdf(erd_path(SOLO12), floating_base=True, dtype=np.float64)
-
-
-MODELS = {
-    "planar_2r": lambda: jaxdyn.robots.planar_2r(dtype=np.float64),
-    "double_pendulum": lambda: jaxdyn.robots.double_pendulum(dtype=np.float64),
-    # Joint types (revolute, prismatic, ball) throughout: the round trip then keeps every
-    # body's type and order, so jaxdyn compiles once per tree (continuous joints come back
-    # as unlimited revolutes, see test_to_mjcf_limits_armature_damping).
-    "tree20_fixed_s0": lambda: random_tree(0, 20, dtype=np.float64),
-    "tree24_fixed_s1": lambda: random_tree(1, 24, dtype=np.float64),
-    "tree20_floating_s2": lambda: random_tree(2, 20, floating_base=True, dtype=np.float64),
-    "ur5": _ur5,
-    "panda": lambda: jaxdyn.robots.panda(dtype=np.float64),
-    "solo12_floating": _solo12,
-}
+#: The robots compared (the registry's ``mujoco`` robots, tests/models.py): embedded ones,
+#: random trees with revolute, prismatic and ball joints throughout (the round trip then keeps
+#: every body's type and order, so jaxdyn compiles once per tree; continuous joints come back
+#: as unlimited revolutes, see test_to_mjcf_limits_armature_damping), the UR5 and Solo12
+#: (floating base) of example-robot-data.
+MODELS = robot_names("mujoco")
 
 HAND_WRITTEN = """
 <mujoco model="hand_written">
@@ -138,17 +119,6 @@ def _all_quantities(model, q, qd, qdd, tau, f_ext):
 
 
 _batched = jax.jit(jax.vmap(_all_quantities, in_axes=(None, 0, 0, 0, 0, 0)))
-
-
-def _random_states(model, seed, n=NSTATES):
-    """float64 states: q from random_configuration, qd/qdd/tau ~ N(0, 1), f_ext ~ N(0, 1)."""
-    rng = np.random.default_rng(seed)
-    keys = jax.random.split(jax.random.PRNGKey(seed), n)
-    q = np.stack([np.asarray(jaxdyn.random_configuration(model.astype(np.float64), k))
-                  for k in keys])
-    qd, qdd, tau = (rng.standard_normal((n, model.nv)) for _ in range(3))
-    f_ext = rng.standard_normal((n, model.nbodies, 6))
-    return q, qd, qdd, tau, f_ext
 
 
 def _run(model, states, dtype):
@@ -262,7 +232,7 @@ def _compare_poses(mj_model, model, out, states, dtype, label):
 
 @functools.cache
 def _case(name):
-    model = MODELS[name]()
+    model = get(name)
     xml = to_mjcf(model)
     mj_model = disable_constraints_and_passive(mujoco.MjModel.from_xml_string(xml))
     roundtrip = from_mujoco(mj_model, dtype=np.float64)
@@ -279,7 +249,7 @@ def case(request):
 def test_to_mjcf_matches_mujoco(case, dtype):
     """(a): the jaxdyn model against MuJoCo running its to_mjcf translation."""
     model, mj_model = case["model"], case["mj"]
-    out, states = _run(model, _random_states(model, 0), dtype)
+    out, states = _run(model, random_batch(model, 0, NSTATES), dtype)
     _compare_dynamics(mj_model, model, out, states, dtype, f"{case['name']} to_mjcf")
     _compare_poses(mj_model, model, out, states, dtype, f"{case['name']} to_mjcf")
 
@@ -287,7 +257,7 @@ def test_to_mjcf_matches_mujoco(case, dtype):
 def test_from_mujoco_roundtrip_matches_mujoco(case, dtype):
     """(b): from_mujoco(MjModel) reproduces MuJoCo's dynamics (its own body order)."""
     model, mj_model = case["roundtrip"], case["mj"]
-    out, states = _run(model, _random_states(model, 1), dtype)
+    out, states = _run(model, random_batch(model, 1, NSTATES), dtype)
     _compare_dynamics(mj_model, model, out, states, dtype, f"{case['name']} roundtrip")
     _compare_poses(mj_model, model, out, states, dtype, f"{case['name']} roundtrip")
 
@@ -379,7 +349,7 @@ def test_hand_written_mjcf_structure(hand_written):
 def test_hand_written_mjcf_matches_mujoco(hand_written, dtype):
     """(c): multi-joint bodies, anchors, ref, free joint: from_mujoco against MuJoCo C."""
     mj_model, model = hand_written
-    out, states = _run(model, _random_states(model, 2), dtype)
+    out, states = _run(model, random_batch(model, 2, NSTATES), dtype)
     _compare_dynamics(mj_model, model, out, states, dtype, "hand_written", f_ext=False)
     _compare_poses(mj_model, model, out, states, dtype, "hand_written")
 
@@ -391,7 +361,7 @@ def test_hand_written_back_to_mjcf(hand_written):
     xml = to_mjcf(model)
     assert "boundmass" in xml and "arm/arm_yaw" in xml  # the massless links needed the bound
     mj2 = disable_constraints_and_passive(mujoco.MjModel.from_xml_string(xml))
-    q, qd, qdd, tau, _ = _random_states(model, 3)
+    q, qd, qdd, tau, _ = random_batch(model, 3, NSTATES)
     for k in range(NSTATES):
         a = mujoco_reference(mj_model, model, q[k], qd[k], qdd[k], tau[k])
         b = mujoco_reference(mj2, model, q[k], qd[k], qdd[k], tau[k])
@@ -414,15 +384,15 @@ def test_load_mjcf_file(tmp_path, hand_written):
 def test_ur5_against_mujoco_urdf_import():
     """jaxdyn's URDF loader and MuJoCo's URDF importer read the same file (visual and
     collision geometry stripped: MuJoCo would need the meshes, the dynamics do not)."""
-    model = _ur5()
+    model = get("ur5")
     with open(erd_path(UR5)) as f:
         text = re.sub(r"<(visual|collision)>.*?</\1>", "", f.read(), flags=re.S)
     mj_model = disable_constraints_and_passive(mujoco.MjModel.from_xml_string(text))
-    out, states = _run(model, _random_states(model, 4), np.float64)
+    out, states = _run(model, random_batch(model, 4, NSTATES), np.float64)
     _compare_dynamics(mj_model, model, out, states, np.float64, "ur5 MuJoCo URDF import")
     # And from_mujoco of MuJoCo's import: same dynamics again.
     rt = from_mujoco(mj_model, dtype=np.float64)
-    out, states = _run(rt, _random_states(rt, 5), np.float64)
+    out, states = _run(rt, random_batch(rt, 5, NSTATES), np.float64)
     _compare_dynamics(mj_model, rt, out, states, np.float64, "ur5 MuJoCo import from_mujoco")
 
 
@@ -490,7 +460,7 @@ def test_free_joint_armature_both_ways():
     assert '<joint name="root" type="free" armature="0.3" damping="0.2"' in xml
     mj_model = disable_constraints_and_passive(mujoco.MjModel.from_xml_string(xml))
     np.testing.assert_array_equal(mj_model.dof_armature[:6], [0.3] * 6)
-    q, qd, qdd, tau, _ = _random_states(model, 6, 1)
+    q, qd, qdd, tau, _ = random_batch(model, 6, 1)
     ref = mujoco_reference(mj_model, model, q[0], qd[0], qdd[0], tau[0])
     assert_close(jaxdyn.mass_matrix(model, q[0]), ref["mass_matrix"], np.float64, 1e-9)
     # Angular and linear armature differ: fine (jaxdyn's dofs 0-2 are MuJoCo's 3-5).
@@ -538,7 +508,7 @@ def test_free_joint_armature_dynamics_match_mujoco():
                mass=1.0, com=(0, 0, 0.1), inertia=np.diag([0.01, 0.01, 0.005]), armature=0.02)
     model = b.build(np.float64)
     mj_model = disable_constraints_and_passive(mujoco.MjModel.from_xml_string(to_mjcf(model)))
-    q, qd, qdd, tau, _ = _random_states(model, 7, 3)
+    q, qd, qdd, tau, _ = random_batch(model, 7, 3)
     for mj, m in ((mj_model, model), (mj_model, None)):
         if m is None:  # MuJoCo -> jaxdyn, angular and linear armature differing
             mj.dof_armature[:6] = [0.5, 0.5, 0.5, 0.1, 0.2, 0.3]

@@ -4,7 +4,7 @@ square Jacobian, a redundant arm (the Panda), damping at a singularity."""
 import jax
 import numpy as np
 import pytest
-from conftest import assert_close
+from helpers import assert_close
 
 import jaxdyn
 

@@ -16,10 +16,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from reference import PinocchioMap, erd_path, jaxdyn_quantities, pinocchio_reference
+from models import get, pinocchio_model
+from models import names as robot_names
+from reference import PinocchioMap, jaxdyn_quantities, pinocchio_reference
 
 import jaxdyn
-from jaxdyn.io.urdf import load_urdf
 
 pin = pytest.importorskip("pinocchio")
 
@@ -27,17 +28,12 @@ RTOL = 1e-9
 NSTATES = 4
 QUANTITIES = ("inverse_dynamics", "mass_matrix", "bias_forces", "forward_dynamics")
 
-# (id, file under example-robot-data/robots, floating base). The Panda's second finger
-# mimics the first; Pinocchio's parser treats it as an independent joint by default and so
-# does ignore_mimic=True.
+# The registry's URDF robots compared with Pinocchio (tests/models.py): the Panda, Kinova
+# (continuous joints), Solo12 and TALOS (floating base). Mimic joints: Pinocchio's parser
+# treats them as independent joints by default, and so does the loader's ignore_mimic=True.
 # (ID, M and FD of every example-robot-data URDF are in test_corpus.py; these add bias forces
 # and frame poses.)
-ROBOTS = [
-    ("panda", "panda_description/urdf/panda.urdf", False),
-    ("kinova", "kinova_description/robots/kinova.urdf", False),  # continuous joints
-    ("solo12", "solo_description/robots/solo12.urdf", True),
-    ("talos_reduced", "talos_data/robots/talos_reduced.urdf", True),
-]
+ROBOTS = robot_names("pinocchio", "urdf")
 
 
 def _all_quantities(model, q, qd, qdd, tau):
@@ -52,16 +48,12 @@ def _all_quantities(model, q, qd, qdd, tau):
 _batched = jax.jit(jax.vmap(_all_quantities, in_axes=(None, 0, 0, 0, 0)))
 
 
-@pytest.fixture(scope="module", params=ROBOTS, ids=[r[0] for r in ROBOTS])
+@pytest.fixture(scope="module", params=ROBOTS)
 def robot(request):
     """Both models of one robot, a batch of random states and jaxdyn's results on it."""
-    name, rel, floating = request.param
-    path = erd_path(rel)
-    model = load_urdf(path, floating_base=floating, dtype=np.float64, ignore_mimic=True)
-    if floating:
-        pin_model = pin.buildModelFromUrdf(path, pin.JointModelFreeFlyer())
-    else:
-        pin_model = pin.buildModelFromUrdf(path)
+    name = request.param
+    model = get(name)
+    pin_model = pinocchio_model(name)
 
     rng = np.random.default_rng(sum(map(ord, name)))
     # A random armature on every 1-dof joint (none on the free joint): both sides get it.

@@ -7,8 +7,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-from conftest import assert_close, check_derivatives
-from test_integrators import _robot, _state
+from helpers import assert_close, check_derivatives, initial_state, undamped
 
 import jaxdyn
 
@@ -23,8 +22,8 @@ def _rollout_loss(model, method, remat=False):
 
 
 def _gradient_case(dtype, seed=2):
-    model = _robot("mixed_tree", dtype)
-    q0, qd0 = _state(model, seed=seed)
+    model = undamped("mixed_tree", dtype)
+    q0, qd0 = initial_state(model, seed=seed)
     taus = jnp.asarray(np.random.default_rng(seed).normal(size=(20, model.nv)), dtype)
     return model, (q0, qd0, taus, model.mass)
 

@@ -6,18 +6,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import assert_close
-from models import NAMES, get, random_state
+from helpers import assert_close
+from models import get, robot, robots, stacked_states
 
 import jaxdyn
 
-ROBOTS = (*NAMES, "panda")
-#: Robots whose joints are all 1-dof: there C is the Christoffel one, C = sum_k Gamma_ijk qd_k.
-ONE_DOF = ("planar_2r", "double_pendulum", "panda")
-
-
-def _model(name, dtype):
-    return jaxdyn.robots.panda(dtype=dtype) if name == "panda" else get(name, dtype)
+ROBOTS = robots("small") + robots("arm")
 
 
 def _terms(model, q, qd):
@@ -35,11 +29,10 @@ _batched_terms = jax.jit(jax.vmap(_terms, in_axes=(None, 0, 0)))
 
 @pytest.mark.parametrize("name", ROBOTS)
 def test_coriolis_matrix_properties(name, dtype):
-    model = _model(name, dtype)
-    states = [random_state(model, s) for s in range(3)]
-    q, qd = (jnp.asarray(np.stack([s[k] for s in states]), dtype) for k in range(2))
+    model = get(name, dtype)
+    q, qd, _, _ = stacked_states(model, range(3), dtype)
     out = _batched_terms(model, q, qd)
-    for b in range(len(states)):
+    for b in range(len(q)):
         t = {k: np.asarray(v[b], np.float64) for k, v in out.items()}
         C, Gamma, w = t["C"], t["Gamma"], np.asarray(qd[b], np.float64)
         assert_close(C @ w, t["c"], dtype, what=f"{name}: C qd == coriolis_forces")
@@ -50,7 +43,7 @@ def test_coriolis_matrix_properties(name, dtype):
         np.testing.assert_array_equal(Gamma, np.swapaxes(Gamma, 1, 2))  # Gamma_ijk == Gamma_ikj
         assert_close(np.einsum("ijk,j,k->i", Gamma, w, w), t["c"], dtype,
                      what=f"{name}: sum Gamma_ijk qd_j qd_k == c")
-        if name in ONE_DOF:
+        if "one_dof" in robot(name).capabilities:  # then C = sum_k Gamma_ijk qd_k
             assert_close(C, np.einsum("ijk,k->ij", Gamma, w), dtype,
                          what=f"{name}: C == Christoffel C")
 

@@ -11,7 +11,7 @@ import re
 import jax
 import numpy as np
 import pytest
-from conftest import assert_close
+from helpers import assert_close
 
 import jaxdyn
 from jaxdyn.io.urdf import load_urdf, load_urdf_string
