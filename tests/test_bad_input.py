@@ -126,7 +126,7 @@ def test_nan_in_state_propagates(kernel, model, state):
                 f"{kernel}: NaN in {name}[{k}] gave a finite result")
 
 
-@pytest.mark.parametrize("name", ["q", "qd", "qdd"])
+@pytest.mark.parametrize("name", kernel_of("inverse_dynamics").state_args)
 def test_checked_names_the_bad_argument(name, model, state):
     fn = jaxdyn.checked(jaxdyn.inverse_dynamics)
     np.testing.assert_allclose(fn(model, state["q"], state["qd"], state["qdd"]),
