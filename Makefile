@@ -44,7 +44,7 @@ $(STAMP_BENCH): pyproject.toml $(STAMP_TEST)
 	touch $@
 
 # The CPU benchmark against Pinocchio, MJX, frax and jaxsim (benchmarks/results/cpu.json, .png,
-# README table).
+# docs/performance.md table).
 bench: $(STAMP_BENCH)
 	$(BIN)/python -m benchmarks.run --readme cpu --mjx-batches 4096 --mjx-max-batch 256 --mjx-dtypes float32 --derivatives-max-batch 4096
 

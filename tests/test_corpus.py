@@ -19,7 +19,7 @@ import corpus
 import jax
 import numpy as np
 import pytest
-from conftest import memory_mappings
+from helpers import memory_mappings
 
 import jaxdyn
 
@@ -27,7 +27,7 @@ pin = pytest.importorskip("pinocchio")
 
 RTOL = 1e-9
 #: float32 vs float64, largest relative error allowed per quantity in any corpus state: about
-#: 5x the largest seen (README, "float32 error envelope").
+#: 5x the largest seen (docs/testing.md, "float32 error envelope").
 FLOAT32_ENVELOPE = {"inverse_dynamics": 5e-6, "mass_matrix": 5e-6, "forward_dynamics": 3e-5}
 
 FILES = corpus.corpus_files()
