@@ -28,9 +28,9 @@ def main():
         m = load_robot(robot).astype(jnp.float32)
         q, qd, qdd, tau = (jnp.asarray(x, jnp.float32) for x in random_states(m, a.batch))
         pairs = {
-            "inverse_dynamics": ((q, qd, qdd), kernels.rnea, dynamics._rnea_general),
-            "mass_matrix": ((q,), kernels.crba, dynamics._mass_matrix_general),
-            "forward_dynamics": ((q, qd, tau), kernels.aba, dynamics._forward_dynamics_general),
+            "inverse_dynamics": ((q, qd, qdd), kernels.rnea, dynamics.rnea_general),
+            "mass_matrix": ((q,), kernels.crba, dynamics.mass_matrix_general),
+            "forward_dynamics": ((q, qd, tau), kernels.aba, dynamics.forward_dynamics_general),
         }
         for kernel, (args, chain, general) in pairs.items():
             for name, fn in (("chain", chain), ("general", general)):

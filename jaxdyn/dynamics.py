@@ -88,7 +88,7 @@ def rigid_body_forces(model: Model, q, qd, qdd, f_ext=None, gravity=None):
     if kernels.supports(model):
         tau = kernels.rnea(model, q, qd, qdd, f_ext, gravity)
     else:
-        tau = _rnea_general(model, q, qd, qdd, f_ext, gravity)
+        tau = rnea_general(model, q, qd, qdd, f_ext, gravity)
     return tau + free_armature_forces(model, qd) if model.has_floating_base else tau
 
 
@@ -103,7 +103,7 @@ def free_armature_forces(model: Model, qd):
     return out
 
 
-def _rnea_general(model: Model, q, qd, qdd, f_ext=None, gravity=None):
+def rnea_general(model: Model, q, qd, qdd, f_ext=None, gravity=None):
     """RNEA for any joint types (ball joints included), on padded 6 x W joint blocks."""
     layout = joint_layout(model)
     X, S, v, a = body_motion(model, q, qd, qdd, gravity)
@@ -183,10 +183,10 @@ def mass_matrix(model: Model, q):
     q = check_state(model, q=q)
     if kernels.supports(model):
         return kernels.crba(model, q) + jnp.diag(model.armature).astype(q.dtype)
-    return _mass_matrix_general(model, q)
+    return mass_matrix_general(model, q)
 
 
-def _mass_matrix_general(model: Model, q):
+def mass_matrix_general(model: Model, q):
     """CRBA for any joint types, vectorised over bodies (see ``mass_matrix``)."""
     X_ref_body, _ = reference_poses(model, q)
     dtype = X_ref_body[0].dtype
@@ -220,10 +220,10 @@ def forward_dynamics(model: Model, q, qd, tau, f_ext=None):
         tau = tau - free_armature_forces(model, qd)
     if kernels.supports(model):
         return kernels.aba(model, q, qd, tau, f_ext)
-    return _forward_dynamics_general(model, q, qd, tau, f_ext)
+    return forward_dynamics_general(model, q, qd, tau, f_ext)
 
 
-def _forward_dynamics_general(model: Model, q, qd, tau, f_ext=None):
+def forward_dynamics_general(model: Model, q, qd, tau, f_ext=None):
     """ABA for any joint types, on padded 6 x W joint blocks (free joints apart).
 
     Free joints (always on root bodies) are solved apart, after pass 2, with their full 6x6

@@ -44,7 +44,7 @@ def _id_size(model, fn=None) -> int:
 
 def _general_unrolled(model, q, qd, qdd):
     """The general (ball-joint capable) RNEA walked by a Python loop over bodies."""
-    return compute.scoped(dynamics._rnea_general)(model.with_compute(strategy="unrolled"), q,
+    return compute.scoped(dynamics.rnea_general)(model.with_compute(strategy="unrolled"), q,
                                                   qd, qdd)
 
 

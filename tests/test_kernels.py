@@ -29,11 +29,11 @@ def test_chain_kernels_match_general_kernels(kind, dtype):
         q, qd, qdd, tau = args
         fe = jnp.asarray(f_ext, dtype)
         assert_close(jax.jit(kernels.rnea)(model, q, qd, qdd, fe),
-                     jax.jit(dynamics._rnea_general)(model, q, qd, qdd, fe), dtype, what="rnea")
+                     jax.jit(dynamics.rnea_general)(model, q, qd, qdd, fe), dtype, what="rnea")
         assert_close(jax.jit(kernels.crba)(model, q) + jnp.diag(model.armature),
-                     jax.jit(dynamics._mass_matrix_general)(model, q), dtype, what="crba")
+                     jax.jit(dynamics.mass_matrix_general)(model, q), dtype, what="crba")
         assert_close(jax.jit(kernels.aba)(model, q, qd, tau, fe),
-                     jax.jit(dynamics._forward_dynamics_general)(model, q, qd, tau, fe), dtype,
+                     jax.jit(dynamics.forward_dynamics_general)(model, q, qd, tau, fe), dtype,
                      rtol=50 * (1e-10 if dtype == np.float64 else 1e-4), what="aba")
 
 
@@ -44,7 +44,7 @@ def test_analytic_rnea_derivatives_match_autodiff(kind, dtype):
     wrenches, and their mass matrix against the general CRBA."""
     model = get(kind, dtype)
     f_ext = jnp.asarray(np.random.default_rng(2).normal(size=(model.nbodies, 6)), dtype)
-    general = lambda m, *a: dynamics._rnea_general(m, *a)
+    general = lambda m, *a: dynamics.rnea_general(m, *a)
 
     @jax.jit
     def reference(q, qd, qdd, fe):
@@ -62,7 +62,7 @@ def test_analytic_rnea_derivatives_match_autodiff(kind, dtype):
             assert_close(dq, ref_dq, dtype, what=f"dtau/dq ({kind}, f_ext={fe is not None})")
             assert_close(dv, ref_dv, dtype, what=f"dtau/dqd ({kind})")
             assert_close(M + jnp.diag(model.armature),
-                         dynamics._mass_matrix_general(model, q), dtype, what="M")
+                         dynamics.mass_matrix_general(model, q), dtype, what="M")
     # The public function takes this path for these models.
     assert kernels.supports(model)
     out = jaxdyn.inverse_dynamics_derivatives(model, q, qd, qdd)
@@ -74,14 +74,14 @@ def test_batched_and_differentiated_kernels_match(dtype=np.float64):
     model = get("chain_two_free", dtype)
     q, qd, qdd, _ = stacked_states(model, range(4), np.float64)
     new = jax.jit(jax.vmap(lambda *a: kernels.rnea(model, *a)))(q, qd, qdd)
-    old = jax.jit(jax.vmap(lambda *a: dynamics._rnea_general(model, *a)))(q, qd, qdd)
+    old = jax.jit(jax.vmap(lambda *a: dynamics.rnea_general(model, *a)))(q, qd, qdd)
     assert_close(new, old, dtype)
 
     def loss(fn, m):
         return jnp.sum(jax.vmap(lambda *a: fn(m, *a))(q, qd, qdd) ** 2)
 
     g_new = jax.jit(jax.grad(lambda m: loss(kernels.rnea, m)))(model)
-    g_old = jax.jit(jax.grad(lambda m: loss(dynamics._rnea_general, m)))(model)
+    g_old = jax.jit(jax.grad(lambda m: loss(dynamics.rnea_general, m)))(model)
     for name in ("mass", "com", "joint_translation", "joint_axis"):
         assert_close(getattr(g_new, name), getattr(g_old, name), dtype, what=name)
     # Only symmetric perturbations of an inertia are physical: compare the symmetric parts
