@@ -50,6 +50,15 @@ def _frames(model: Model, q):
     return X_ref, origin, I, dof_axes(model, X_ref)
 
 
+def _checked_frames(model: Model, q, body: str | None):
+    """``(b, origin, I, s)``: ``body``'s index (None: the whole robot) and ``_frames``'s
+    origin, inertias and dof axes at the checked ``q``."""
+    q = check_state(model, q=q)
+    b = _body_index(model, body)
+    _, origin, I, s = _frames(model, q)
+    return b, origin, I, s
+
+
 def _com_of(I):
     """(mass, centre of mass) of a spatial inertia ``[[I_o, [h]x], [[h]x^T, m 1]]``."""
     m = I[3, 3]
@@ -79,9 +88,7 @@ def total_mass(model: Model):
 @compute.scoped
 def center_of_mass(model: Model, q, body: str | None = None):
     """Centre of mass (3,) in the world, of the robot or of the subtree of ``body``."""
-    q = check_state(model, q=q)
-    b = _body_index(model, body)
-    _, origin, I, _ = _frames(model, q)
+    b, origin, I, _ = _checked_frames(model, q, body)
     IC = jnp.sum(I, axis=0) if b is None else tree.subtree_sums(model, I)[b]
     return _com_of(IC)[1] + origin
 
@@ -90,9 +97,7 @@ def center_of_mass(model: Model, q, body: str | None = None):
 @compute.scoped
 def com_jacobian(model: Model, q, body: str | None = None):
     """``J_c`` (3, nv): ``cdot = J_c qd``, of the robot or of the subtree of ``body``."""
-    q = check_state(model, q=q)
-    b = _body_index(model, body)
-    _, _, I, s = _frames(model, q)
+    b, _, I, s = _checked_frames(model, q, body)
     IC = tree.subtree_sums(model, I)
     dof_body = joint_layout(model).dof_body
     if b is None:  # every body: the root subtrees' sums

@@ -30,14 +30,7 @@ from . import compute, spatial, tree
 from .checks import check_state
 from .dynamics import body_inertias
 from .joints import free_joints, motion_subspaces
-from .kinematics import (
-    dof_axes,
-    joint_layout,
-    joint_twists,
-    motion_transforms,
-    propagate_velocities,
-    reference_poses,
-)
+from .kinematics import body_twists, dof_axes, joint_layout, motion_transforms, reference_poses
 from .model import Model
 
 _mv, _mm, _T = spatial.matvec, spatial.matmul, spatial.transpose
@@ -71,7 +64,7 @@ def coriolis_matrix(model: Model, q, qd):
     X_ref_body, _ = reference_poses(model, q)
     dtype = X_ref_body[0].dtype
     S = motion_subspaces(model, joint_layout(model)).astype(dtype)
-    v_body = propagate_velocities(model, motion_transforms(model, q), joint_twists(model, S, qd))
+    _, v_body = body_twists(model, motion_transforms(model, q), S, qd)
     v = jax.vmap(spatial.motion_to_parent)(X_ref_body, v_body)  # (nbodies, 6), fixed frame
     I = jax.vmap(spatial.inertia_to_parent)(X_ref_body, body_inertias(model).astype(dtype))
     B = jax.vmap(_coriolis_operator)(I, v)

@@ -35,11 +35,11 @@ from . import compute, kernels, spatial, tree
 from .checks import check_external_forces, check_state
 from .joints import free_joints, motion_subspaces
 from .kinematics import (
+    body_twists,
     dof_axes,
     joint_layout,
     joint_twists,
     motion_transforms,
-    propagate_velocities,
     reference_poses,
 )
 from .model import FREE, JOINT_DIMS, Model
@@ -267,8 +267,7 @@ def forward_dynamics_general(model: Model, q, qd, tau, f_ext=None):
 def _aba_velocity_terms(model: Model, X, S, I, qd, f_ext):
     """ABA's pass 1 (root to leaves): each body's velocity-product acceleration ``c = v x
     vJ`` and bias force ``pA = v x* I v - f_ext`` (nbodies, 6)."""
-    vJ = joint_twists(model, S, qd)
-    v = propagate_velocities(model, X, vJ)
+    vJ, v = body_twists(model, X, S, qd)
     c = jax.vmap(spatial.cross_motion)(v, vJ)
     pA = jax.vmap(spatial.cross_force)(v, _bmv(I, v))
     return c, (pA if f_ext is None else pA - f_ext)

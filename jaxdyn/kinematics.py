@@ -77,8 +77,15 @@ def body_velocities(model: Model, q, qd):
     """Twist of every body in its own frame, [angular; linear], shape (nbodies, 6)."""
     q, qd = check_state(model, q=q, qd=qd)
     X = motion_transforms(model, q)
-    vJ = joint_twists(model, motion_subspaces(model, joint_layout(model)).astype(X.dtype), qd)
-    return propagate_velocities(model, X, vJ)
+    S = motion_subspaces(model, joint_layout(model)).astype(X.dtype)
+    return body_twists(model, X, S, qd)[1]
+
+
+def body_twists(model: Model, X, S, qd):
+    """``(vJ, v)`` (nbodies, 6) each: the joint twists ``S_i qd_i`` and the body twists, body
+    frames, from the motion transforms ``X`` and padded subspaces ``S``."""
+    vJ = joint_twists(model, S, qd)
+    return vJ, propagate_velocities(model, X, vJ)
 
 
 def propagate_velocities(model: Model, X, vJ):

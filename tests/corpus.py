@@ -24,7 +24,11 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(__file__))
-from reference import PinocchioMap, erd_path, pinocchio_reference  # noqa: E402
+from reference import (  # noqa: E402
+    erd_path,
+    pinocchio_reference,
+    with_random_armature,
+)
 
 import jaxdyn  # noqa: E402
 from jaxdyn.io.urdf import load_urdf  # noqa: E402
@@ -173,13 +177,7 @@ def evaluate(rel: str, floating: bool, options: dict, float32: bool = True) -> d
     model = load(rel, floating, np.float64, **options)
     seed = sum(map(ord, rel)) + int(floating)
     rng = np.random.default_rng(seed)
-    armature = np.zeros(model.nv)
-    for i, jt in enumerate(model.joint_types):
-        if jt != "free":
-            armature[model.v_slice(i)] = rng.uniform(0.0, 0.1)
-    model = model.replace(armature=jnp.asarray(armature))
-    pin_model = pinocchio_model(rel, floating)
-    pin_model.armature = PinocchioMap(model, pin_model).v(armature)  # also checks the joints
+    model, pin_model = with_random_armature(model, pinocchio_model(rel, floating), rng, 0.0, 0.1)
     states = random_states(model, seed)
     ours = _evaluate_states(model, states)
     pin_err = dict.fromkeys(QUANTITIES, 0.0)

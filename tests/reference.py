@@ -35,6 +35,20 @@ def erd_path(relative: str) -> str:
     return os.path.join(root, relative)
 
 
+def with_random_armature(model, pin_model, rng, low: float, high: float):
+    """(model, pin_model) with one random armature in [low, high) per 1-dof joint (none on
+    free joints), the same on both sides (PinocchioMap also checks the joints match)."""
+    import jax.numpy as jnp
+
+    armature = np.zeros(model.nv)
+    for i, jt in enumerate(model.joint_types):
+        if jt != "free":
+            armature[model.v_slice(i)] = rng.uniform(low, high)
+    model = model.replace(armature=jnp.asarray(armature))
+    pin_model.armature = PinocchioMap(model, pin_model).v(armature)  # [linear; angular]
+    return model, pin_model
+
+
 def jaxdyn_quantities(model, q, qd, qdd, tau):
     """jaxdyn's side of every reference comparison, keyed like ``mujoco_reference``."""
     return {

@@ -61,17 +61,18 @@ def test_match_pinocchio(name):
     pm = PinocchioMap(model, pm_model)
     data = pm_model.createData()
     sym = lambda A: np.triu(A) + np.triu(A, 1).T
+    rnea = lambda q, v, a: (pin.computeRNEADerivatives(pm_model, data, q, v, a),
+                            (data.dtau_dq, data.dtau_dv, sym(data.M)))[1]
+    aba = lambda q, v, tau: (pin.computeABADerivatives(pm_model, data, q, v, tau),
+                             (data.ddq_dq, data.ddq_dv, sym(data.Minv)))[1]
+    cases = ((jaxdyn.inverse_dynamics_derivatives, rnea, ("dq", "dqd", "dqdd"), "dtau", 1e-9),
+             (jaxdyn.forward_dynamics_derivatives, aba, ("dq", "dqd", "dtau"), "dqdd", 1e-8))
     for seed in range(2):
         q, qd, qdd, tau = random_state(model, seed)
-        ours = jaxdyn.inverse_dynamics_derivatives(model, q, qd, qdd)
-        pin.computeRNEADerivatives(pm_model, data, pm.q(q), pm.v(qd), pm.v(qdd))
-        ref = (data.dtau_dq, data.dtau_dv, sym(data.M))
-        for a, b, what in zip(ours, ref, ("dq", "dqd", "dqdd")):
-            np.testing.assert_allclose(a, pm.matrix(b), rtol=1e-9, atol=1e-9,
-                                       err_msg=f"dtau/{what}")
-        ours = jaxdyn.forward_dynamics_derivatives(model, q, qd, tau)
-        pin.computeABADerivatives(pm_model, data, pm.q(q), pm.v(qd), pm.v(tau))
-        ref = (data.ddq_dq, data.ddq_dv, sym(data.Minv))
-        for a, b, what in zip(ours, ref, ("dq", "dqd", "dtau")):
-            np.testing.assert_allclose(a, pm.matrix(b), rtol=1e-8, atol=1e-8,
-                                       err_msg=f"dqdd/{what}")
+        for ours_fn, pin_fn, names, of, tol in cases:
+            last = qdd if of == "dtau" else tau
+            ours = ours_fn(model, q, qd, last)
+            ref = pin_fn(pm.q(q), pm.v(qd), pm.v(last))
+            for a, b, what in zip(ours, ref, names):
+                np.testing.assert_allclose(a, pm.matrix(b), rtol=tol, atol=tol,
+                                           err_msg=f"{of}/{what}")

@@ -13,12 +13,16 @@ batch of states), so the file stays fast.
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 from models import get, pinocchio_model
 from models import names as robot_names
-from reference import PinocchioMap, jaxdyn_quantities, pinocchio_reference
+from reference import (
+    PinocchioMap,
+    jaxdyn_quantities,
+    pinocchio_reference,
+    with_random_armature,
+)
 
 import jaxdyn
 
@@ -57,13 +61,8 @@ def robot(request):
 
     rng = np.random.default_rng(sum(map(ord, name)))
     # A random armature on every 1-dof joint (none on the free joint): both sides get it.
-    armature = np.zeros(model.nv)
-    for i, jt in enumerate(model.joint_types):
-        if jt != "free":
-            armature[model.v_slice(i)] = rng.uniform(0.01, 0.1)
-    model = model.replace(armature=jnp.asarray(armature))
+    model, pin_model = with_random_armature(model, pin_model, rng, 0.01, 0.1)
     pm = PinocchioMap(model, pin_model)
-    pin_model.armature = pm.v(armature)  # Pinocchio's dof order and [linear; angular]
 
     keys = jax.random.split(jax.random.PRNGKey(rng.integers(2**31)), NSTATES)
     q = np.asarray(jax.vmap(lambda k: jaxdyn.random_configuration(model, k))(keys))

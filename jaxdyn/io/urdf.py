@@ -231,26 +231,26 @@ class _Checker:
     def robot(self, root):
         if not root.get("name"):
             raise ModelError(f"<robot> misses its 'name' in {self.source}")
-        links: set[str] = set()
-        for el in root.findall("link"):
-            name = el.get("name")
-            if not name:
-                self.fail(f"link number {len(links) + 1}", "a <link> misses its 'name'")
-            if name in links:
-                self.fail(f"link {name!r}", "duplicate link name")
+        links = set()
+        for el, name in self.named(root, "link"):
             links.add(name)
             self.inertial(el, f"link {name!r}")
         if not links:
             raise ModelError(f"{self.source} has no <link>")
-        joints: set[str] = set()
-        for el in root.findall("joint"):
+        for el, name in self.named(root, "joint"):
+            self.joint(el, f"joint {name!r}", links)
+
+    def named(self, root, tag: str):
+        """(element, name) of every ``<tag>``, each with a name of its own."""
+        seen = set()
+        for el in root.findall(tag):
             name = el.get("name")
             if not name:
-                self.fail(f"joint number {len(joints) + 1}", "a <joint> misses its 'name'")
-            if name in joints:
-                self.fail(f"joint {name!r}", "duplicate joint name")
-            joints.add(name)
-            self.joint(el, f"joint {name!r}", links)
+                self.fail(f"{tag} number {len(seen) + 1}", f"a <{tag}> misses its 'name'")
+            if name in seen:
+                self.fail(f"{tag} {name!r}", f"duplicate {tag} name")
+            seen.add(name)
+            yield el, name
 
     def inertial(self, link, what: str):
         el = link.find("inertial")
