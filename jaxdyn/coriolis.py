@@ -30,7 +30,13 @@ from . import compute, spatial, tree
 from .checks import check_state
 from .dynamics import body_inertias
 from .joints import free_joints, motion_subspaces
-from .kinematics import body_twists, dof_axes, joint_layout, motion_transforms, reference_poses
+from .kinematics import (
+    body_twists,
+    dof_columns,
+    joint_layout,
+    motion_transforms,
+    reference_poses,
+)
 from .model import Model
 
 _mv, _mm, _T = spatial.matvec, spatial.matmul, spatial.transpose
@@ -71,8 +77,10 @@ def coriolis_matrix(model: Model, q, qd):
     b = joint_layout(model).dof_body
     IC_d, BC_d = tree.subtree_sums(model, I)[b], tree.subtree_sums(model, B)[b]  # (nv, 6, 6)
 
-    s = dof_axes(model, X_ref_body, S)  # (nv, 6)
-    sdot = jax.vmap(spatial.cross_motion)(v[b], s)
+    to_ref = jax.vmap(jax.vmap(spatial.motion_to_parent, in_axes=(None, 1), out_axes=1))
+    Sw = to_ref(X_ref_body, S)  # (nbodies, 6, W): the dof axes, per body
+    Sdot = jax.vmap(jax.vmap(spatial.cross_motion, in_axes=(None, 1), out_axes=1))(v, Sw)
+    s, sdot = dof_columns(model, Sw), dof_columns(model, Sdot)  # (nv, 6) each
     F = _mv(IC_d, sdot) + _mv(BC_d, s)  # column k of the upper part
     upper = s @ F.T  # [j, k] = s_j . F_k
     P, Q = _mv(IC_d, s), _mv(_T(BC_d), s)  # row j of the lower part

@@ -108,8 +108,12 @@ def dof_axes(model: Model, X_frame_body, S=None):
     """Every dof's motion axis (nv, 6) ``[angular; linear]`` in the frame ``X_frame_body``
     (the bodies' poses in it, e.g. ``reference_poses`` or ``forward_kinematics``) maps body
     motions to; ``S``: the padded subspaces (nbodies, 6, W) (default the model's)."""
-    layout = joint_layout(model)
     if S is None:
-        S = motion_subspaces(model, layout).astype(X_frame_body[0].dtype)
+        S = motion_subspaces(model, joint_layout(model)).astype(X_frame_body[0].dtype)
     to_frame = jax.vmap(jax.vmap(spatial.motion_to_parent, in_axes=(None, 1), out_axes=1))
-    return to_frame(X_frame_body, S).transpose(0, 2, 1).reshape(-1, 6)[layout.dof_flat]
+    return dof_columns(model, to_frame(X_frame_body, S))
+
+
+def dof_columns(model: Model, Y):
+    """Per-body padded columns ``Y`` (nbodies, 6, W) as one row per dof (nv, 6)."""
+    return Y.transpose(0, 2, 1).reshape(-1, 6)[joint_layout(model).dof_flat]
