@@ -83,7 +83,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="states per jitted call (default: 10000)")
     d.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     d.add_argument("--no-mjx", action="store_true",
-                   help="skip the MJX comparison (it compiles for about 20-60 s on a CPU)")
+                   help="skip the MJX comparison (it compiles for about 10-15 s on a 2-core CPU)")
     d.set_defaults(run=_demo)
 
     i = sub.add_parser(
@@ -353,7 +353,7 @@ def _mjx_reference(mjx, mm, sample) -> dict:
     # Compiled for one state and called per state: on a CPU this compiles about 2x faster
     # than jit(vmap(...)) of MJX and runs as fast for a small sample.
     _progress("MJX reference: compiling mjx.inverse + mjx.forward for one state "
-              "(about 20-60 s on a CPU) ...", start=True)
+              "(about 10-15 s on a 2-core CPU) ...", start=True)
     t0 = time.perf_counter()
     mj_sample = [jnp.asarray(x, dtype) for x in mm.state(*sample)]
     exe = jax.jit(mjx_all).lower(*(x[0] for x in mj_sample)).compile()
