@@ -74,7 +74,8 @@ def check_state(model: Model, **arrays):
 
 
 def check_external_forces(model: Model, f_ext):
-    """``f_ext`` must be ``None`` or (nbodies, 6)."""
+    """``f_ext`` must be ``None`` or a real (nbodies, 6) array; cast to the model's dtype
+    (a ``DtypeMismatchWarning`` when it is a wider float)."""
     if f_ext is None:
         return None
     f_ext = jnp.asarray(f_ext)
@@ -83,7 +84,12 @@ def check_external_forces(model: Model, f_ext):
             f"`f_ext` must have shape ({model.nbodies}, 6) (one [torque; force] wrench per body, "
             f"in the body frame), got shape {tuple(f_ext.shape)}"
         )
-    return f_ext
+    if f_ext.dtype == bool or not (jnp.issubdtype(f_ext.dtype, jnp.floating)
+                                   or jnp.issubdtype(f_ext.dtype, jnp.integer)):
+        raise TypeError(f"`f_ext` must be a real floating-point array, got dtype {f_ext.dtype}")
+    if _wider(model, f_ext):
+        _warn_dtype(model, ["f_ext"], f_ext.dtype)
+    return f_ext.astype(model.dtype)
 
 
 # --------------------------------------------------------------------------------------------

@@ -64,10 +64,9 @@ def test_kernel_returns_its_shapes_in_the_model_dtype(kernel):
     assert {x.dtype for x in jax.tree_util.tree_leaves(out)} == {jnp.dtype(jnp.float32)}
 
 
-@pytest.mark.xfail(strict=True, reason="jaxdyn.checks.check_external_forces does not cast "
-                   "f_ext to the model's dtype: some kernels of a float32 model return float64 "
-                   "for float64 wrenches (found by the kernel registry's sweep)")
 def test_external_wrenches_are_cast_to_the_model_dtype():
+    """(Found by the kernel registry's sweep: f_ext was not cast, so some kernels of a float32
+    model returned float64 for float64 wrenches.)"""
     model = get("mixed_tree", np.float32)
     state = {**dict(zip(("q", "qd", "qdd", "tau"), random_state(model, 0))),
              "f_ext": np.zeros((model.nbodies, 6))}
