@@ -29,6 +29,11 @@ import traceback
 
 import pytest
 
+#: Every page runs in a fresh process (about 2.5 minutes): skipped by `make test-fast`
+#: (-m "not slow"),
+#: run by `make test`.
+pytestmark = pytest.mark.slow
+
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), os.pardir))
 PAGES = sorted([os.path.join(ROOT, "README.md"),
                 *glob.glob(os.path.join(ROOT, "docs", "*.md"))])

@@ -9,6 +9,10 @@ import re
 import numpy as np
 import pytest
 
+#: The examples run end to end (minutes): skipped by `make test-fast` (-m "not slow"),
+#: run by `make test`.
+pytestmark = pytest.mark.slow
+
 EXAMPLES = os.path.join(os.path.dirname(__file__), os.pardir, "examples")
 
 

@@ -96,6 +96,7 @@ def _singular_states(model, rng):
     ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dtype", [np.float32, np.float64], ids=["float32", "float64"])
 def test_derivatives_finite_at_singular_configurations(dtype):
     """d(every public kernel)/d(model, q, qd, qdd or tau, f_ext, dt) is finite, in forward and

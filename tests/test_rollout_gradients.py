@@ -7,6 +7,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from helpers import assert_close, check_derivatives, initial_state, undamped
 
 import jaxdyn
@@ -28,6 +29,7 @@ def _gradient_case(dtype, seed=2):
     return model, (q0, qd0, taus, model.mass)
 
 
+@pytest.mark.slow
 def test_rk4_rollout_gradient_matches_finite_differences():
     """A 20-step RK4 rollout of the floating mixed tree (float64), differentiated in reverse
     mode with respect to the initial state, every torque and the body masses, against central
@@ -44,6 +46,7 @@ def test_euler_rollout_gradients_fwd_rev():
     check_derivatives(_rollout_loss(model, "semi_implicit_euler"), args, directions=3)
 
 
+@pytest.mark.slow
 def test_euler_rollout_gradient_with_remat_and_in_float32():
     """remat=True gives the same gradient, and the float32 gradient agrees with float64."""
     grads = {}
