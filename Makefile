@@ -30,11 +30,11 @@ lint: $(STAMP_TEST)
 # compiled kernels are shared (conftest.py), the corpus' robots spread over both.
 PYTEST_WORKERS ?= 2
 
-# The whole suite: about 13 minutes on 2 cores (not needed to use the library).
+# The whole suite: 15-20 minutes on 2 cores (not needed to use the library).
 test: $(STAMP_TEST) lint
 	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadgroup --durations=15
 
-# A few minutes: no example-robot-data corpus sweep, no tests marked slow.
+# 10-15 minutes on 2 cores: no example-robot-data corpus sweep, no tests marked slow.
 test-fast: $(STAMP_TEST) lint
 	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadgroup --durations=15 \
 		-m "not slow" --ignore=tests/test_corpus.py
