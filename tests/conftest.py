@@ -14,9 +14,23 @@ FAST_COMPILE_FLAGS = ("--xla_backend_optimization_level=0 --xla_llvm_disable_exp
                       "--xla_cpu_use_fusion_emitters=false")
 os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + FAST_COMPILE_FLAGS).strip()
 
+# JAX's persistent compilation cache: an executable compiled once (by either pytest-xdist
+# worker, or by the subprocesses that inherit these variables: docs pages, the sharded run)
+# is loaded from disk when another test, module or run lowers the same program (same
+# StableHLO, XLA flags, jax version and device), instead of being compiled again. Loading
+# gives the same machine code, so the same numbers (test_compilation_cache.py checks it).
+# JAXDYN_TEST_CACHE=<folder> puts it elsewhere; JAXDYN_TEST_CACHE=off turns it off.
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CACHE_DIR = os.environ.get("JAXDYN_TEST_CACHE", os.path.join(ROOT, ".cache", "jax"))
+if CACHE_DIR != "off":
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = CACHE_DIR
+    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"  # default: only >= 1 s
+    os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "-1"  # every size
+
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+from timing import pytest_runtest_protocol  # noqa: E402, F401  (JAXDYN_TEST_TIMES=<folder>)
 
 jax.config.update("jax_enable_x64", True)
 
@@ -27,27 +41,27 @@ jax.config.update("jax_enable_x64", True)
 os.environ["JAXDYN_PRODUCTS"] = os.environ.get("JAXDYN_TEST_PRODUCTS", "dot")
 
 # XLA's CPU JIT gives each compiled kernel memory mappings of its own: the VJP of every kernel
-# (test_gradients.py) holds about 3,500, and a worker that kept every module's executables
-# alive reached Linux's vm.max_map_count (65,530). mmap then failed inside LLVM ("Cannot
-# allocate memory"), and throwing that error crashed the worker (docs/design.md, "Memory
-# mappings of compiled programs"). Each module's executables are therefore freed when it
-# ends; JAXDYN_TEST_MAPS_LOG=<file> records the mappings held after every test.
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _free_compiled_executables():
-    yield
-    jax.clear_caches()
-    gc.collect()
+# (test_gradients.py) holds about 3,500, and a worker that kept every executable alive reached
+# Linux's vm.max_map_count (65,530). mmap then failed inside LLVM ("Cannot allocate memory"),
+# and throwing that error crashed the worker (docs/design.md, "Memory mappings of compiled
+# programs"). The compiled executables are therefore freed after a test that leaves the worker
+# holding more than MAX_MAPPINGS; until then they are shared by every test and module the
+# worker runs (jit caches live as long as their functions). JAXDYN_TEST_MAPS_LOG=<file>
+# records the mappings held after every test.
+MAX_MAPPINGS = 25_000
 
 
 def pytest_runtest_teardown(item):
+    from helpers import memory_mappings
+
+    held = memory_mappings()
     log = os.environ.get("JAXDYN_TEST_MAPS_LOG")
     if log:
-        from helpers import memory_mappings
-
         with open(log, "a") as f:
-            f.write(f"{os.getpid()} {memory_mappings()} {item.nodeid}\n")
+            f.write(f"{os.getpid()} {held} {item.nodeid}\n")
+    if held > MAX_MAPPINGS:
+        jax.clear_caches()
+        gc.collect()
 
 
 @pytest.fixture(params=[np.float32, np.float64], ids=["float32", "float64"])

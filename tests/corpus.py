@@ -13,6 +13,7 @@ A file either loads with the default options, or fails with the error listed in
 
 from __future__ import annotations
 
+import dataclasses
 import glob
 import os
 import re
@@ -124,7 +125,7 @@ def _quantities(model, q, qd, qdd, tau):
     }
 
 
-#: One compile per (model structure, dtype); the states are looped over in Python (tracing a
+#: One compile per (tree, dtype) (``structure_only``); the states are looped over in Python (tracing a
 #: vmapped version costs more than it saves for a few states).
 quantities = jax.jit(_quantities)
 
@@ -154,7 +155,22 @@ def random_states(model, seed: int, n: int = NSTATES, velocity_scale: float = 3.
     return q, qd, qdd, tau
 
 
+def structure_only(model: jaxdyn.Model) -> jaxdyn.Model:
+    """``model`` with its names replaced by indices and one frame per body: what the compiled
+    ID, M and FD depend on is then its topology (parents, joint types) and dtype alone, so the
+    67 distinct trees of the 130 configurations compile once each. The numbers are the same:
+    names and frames do not enter these kernels (a Model's static fields are its jit key)."""
+    n = model.nbodies
+    return dataclasses.replace(
+        model, body_names=tuple(f"body{i}" for i in range(n)),
+        joint_names_by_body=tuple(f"joint{i}" for i in range(n)),
+        frame_names=tuple(f"frame{i}" for i in range(n)), frame_bodies=tuple(range(n)),
+        frame_rotation=jnp.broadcast_to(jnp.eye(3, dtype=model.dtype), (n, 3, 3)),
+        frame_translation=jnp.zeros((n, 3), model.dtype))
+
+
 def _evaluate_states(model, states) -> list[dict]:
+    model = structure_only(model)
     return [jax.tree_util.tree_map(np.asarray, quantities(model, *(x[k] for x in states)))
             for k in range(len(states[0]))]
 

@@ -78,8 +78,8 @@ def check_derivatives(f, args, modes=("fwd", "rev"), directions=2, eps=1e-6, rto
 def memory_mappings() -> int:
     """Memory mappings this process holds now (Linux; 0 elsewhere)."""
     try:
-        with open("/proc/self/maps") as f:
-            return sum(1 for _ in f)
+        with open("/proc/self/maps", "rb") as f:
+            return f.read().count(b"\n")
     except OSError:
         return 0
 

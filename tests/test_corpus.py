@@ -16,10 +16,8 @@ import re
 import warnings
 
 import corpus
-import jax
 import numpy as np
 import pytest
-from helpers import memory_mappings
 
 import jaxdyn
 
@@ -34,20 +32,6 @@ FILES = corpus.corpus_files()
 CASES = [(rel, floating) for rel in FILES for floating in (False, True)]
 IDS = [f"{corpus.robot_name(rel)}-{'floating' if fl else 'fixed'}" for rel, fl in CASES]
 LOADABLE = [(c, i) for c, i in zip(CASES, IDS) if corpus.loading_options(*c) is not None]
-
-
-#: Memory mappings a worker may hold before the corpus frees its compiled kernels (conftest:
-#: XLA's CPU JIT maps each kernel separately, and Linux allows 65,530 mappings a process).
-MAX_MAPPINGS = 20_000
-
-
-@pytest.fixture(autouse=True)
-def _free_compiled_kernels():
-    """Robots of the same structure (22 of the 130 configurations) reuse one compile; the
-    executables are dropped when the mappings they hold pass ``MAX_MAPPINGS``."""
-    yield
-    if memory_mappings() > MAX_MAPPINGS:
-        jax.clear_caches()
 
 
 def test_the_corpus_is_all_there():
