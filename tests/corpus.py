@@ -125,8 +125,8 @@ def _quantities(model, q, qd, qdd, tau):
     }
 
 
-#: One compile per (tree, dtype) (``structure_only``); the states are looped over in Python (tracing a
-#: vmapped version costs more than it saves for a few states).
+#: One compile per (tree, dtype) (``structure_only``); the states are looped over in Python
+#: (tracing a vmapped version costs more than it saves for a few states).
 quantities = jax.jit(_quantities)
 
 

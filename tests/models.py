@@ -46,9 +46,11 @@ TALOS = "talos_data/robots/talos_reduced.urdf"
 #: What the tags mean: the sweeps that take a robot beyond what its capabilities decide.
 TAGS = {
     "small": "the small embedded robots every identity sweep takes, in both dtypes",
-    "sample": "one robot per kernel path where a sweep is costly: the 2R arm (chain kernels) "
-              "and the floating mixed tree (general kernels, every joint type); among the "
-              "URDFs compared with Pinocchio, the Panda (fixed) and Solo12 (floating)",
+    "sample": "one robot per kernel path where a sweep is costly, and what make test-fast "
+              "sweeps (models.fast_sample): the 2R arm (chain kernels) and the floating mixed "
+              "tree (general kernels, every joint type); among the URDFs compared with "
+              "Pinocchio, the Panda (fixed) and Solo12 (floating); among the chain kernels' "
+              "trees, the one with two free bodies and branches",
     "arm": "the embedded Panda: the sweeps of the terms and the parameters take a real arm",
     "integrators": "the rollouts' sweeps (energy, discrete inverse dynamics)",
     "swing": "MuJoCo's integrators on a passive swing (test_integrators)",
@@ -257,7 +259,7 @@ ROBOTS = {r.name: r for r in [
     Robot("chain_floating", "free revolute prismatic continuous",
           build=functools.partial(chain_tree, "floating"), tags={"chain_paths"}),
     Robot("chain_two_free", "free revolute prismatic continuous",
-          build=functools.partial(chain_tree, "two_free"), tags={"chain_paths"}),
+          build=functools.partial(chain_tree, "two_free"), tags={"chain_paths", "sample"}),
     Robot("chain_three", "revolute prismatic", build=functools.partial(chain_tree, "three"),
           tags={"chain_paths"}),
 ]}
@@ -272,16 +274,26 @@ def names(*capabilities: str) -> tuple[str, ...]:
     return tuple(n for n, r in ROBOTS.items() if set(capabilities) <= r.capabilities)
 
 
+def fast_sample(selected: tuple[str, ...]) -> tuple[str, ...]:
+    """The robots of a sweep that ``make test-fast`` runs: those tagged ``sample`` (one per
+    kernel path), or the sweep's first robot if none is. ``make test`` runs them all."""
+    sample = tuple(n for n in selected if "sample" in ROBOTS[n].tags)
+    return sample or selected[:1]
+
+
 def robots(*capabilities: str, dtypes=None) -> list:
     """pytest parameters of the robots with all of ``capabilities``: the name (id: the name),
     or with ``dtypes="both"`` (float32 and float64) or ``dtypes="mjx"`` (the robot's ``mjx``
-    dtypes) ``(name, dtype)`` pairs (id: ``name-float32``)."""
+    dtypes) ``(name, dtype)`` pairs (id: ``name-float32``). Robots outside the sweep's
+    ``fast_sample`` are marked ``slow`` (run by ``make test``, not ``make test-fast``)."""
     selected = names(*capabilities)
+    fast = fast_sample(selected)
+    marks = lambda n: () if n in fast else (pytest.mark.slow,)
     if dtypes is None:
-        return [pytest.param(n, id=n) for n in selected]
+        return [pytest.param(n, id=n, marks=marks(n)) for n in selected]
     pairs = [(n, d) for n in selected
              for d in {"both": DTYPES, "mjx": ROBOTS[n].mjx}[dtypes]]
-    return cases(*pairs)
+    return [pytest.param(*p.values, id=p.id, marks=marks(p.values[0])) for p in cases(*pairs)]
 
 
 def cases(*pairs) -> list:

@@ -28,8 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import assert_close
-from models import UR5, get, random_batch
-from models import names as robot_names
+from models import UR5, get, random_batch, robots
 from reference import (
     MujocoMap,
     disable_constraints_and_passive,
@@ -48,12 +47,6 @@ RTOL = {np.float64: 1e-9, np.float32: 1e-4}
 NSTATES = 3
 QUANTITIES = ("inverse_dynamics", "mass_matrix", "bias_forces", "forward_dynamics")
 ALL_1DOF_AND_BALL = ("revolute", "continuous", "prismatic", "ball")
-#: The robots compared (the registry's ``mujoco`` robots, tests/models.py): embedded ones,
-#: random trees with revolute, prismatic and ball joints throughout (the round trip then keeps
-#: every body's type and order, so jaxdyn compiles once per tree; continuous joints come back
-#: as unlimited revolutes, see test_to_mjcf_limits_armature_damping), the UR5 and Solo12
-#: (floating base) of example-robot-data.
-MODELS = robot_names("mujoco")
 
 HAND_WRITTEN = """
 <mujoco model="hand_written">
@@ -239,7 +232,13 @@ def _case(name):
     return model, xml, mj_model, roundtrip
 
 
-@pytest.fixture(scope="module", params=list(MODELS))
+#: The robots compared (the registry's ``mujoco`` robots, tests/models.py): embedded ones,
+#: random trees with revolute, prismatic and ball joints throughout (the round trip then keeps
+#: every body's type and order, so jaxdyn compiles once per tree; continuous joints come back
+#: as unlimited revolutes, see test_to_mjcf_limits_armature_damping), the UR5 and Solo12
+#: (floating base) of example-robot-data.
+#: Beyond models.fast_sample, make test only.
+@pytest.fixture(scope="module", params=robots("mujoco"))
 def case(request):
     model, xml, mj_model, roundtrip = _case(request.param)
     return {"name": request.param, "model": model, "xml": xml, "mj": mj_model,

@@ -15,8 +15,7 @@ from __future__ import annotations
 import jax
 import numpy as np
 import pytest
-from models import get, pinocchio_model
-from models import names as robot_names
+from models import get, pinocchio_model, robots
 from reference import (
     PinocchioMap,
     jaxdyn_quantities,
@@ -37,7 +36,6 @@ QUANTITIES = ("inverse_dynamics", "mass_matrix", "bias_forces", "forward_dynamic
 # treats them as independent joints by default, and so does the loader's ignore_mimic=True.
 # (ID, M and FD of every example-robot-data URDF are in test_corpus.py; these add bias forces
 # and frame poses.)
-ROBOTS = robot_names("pinocchio", "urdf")
 
 
 def _all_quantities(model, q, qd, qdd, tau):
@@ -52,7 +50,7 @@ def _all_quantities(model, q, qd, qdd, tau):
 _batched = jax.jit(jax.vmap(_all_quantities, in_axes=(None, 0, 0, 0, 0)))
 
 
-@pytest.fixture(scope="module", params=ROBOTS)
+@pytest.fixture(scope="module", params=robots("pinocchio", "urdf"))
 def robot(request):
     """Both models of one robot, a batch of random states and jaxdyn's results on it."""
     name = request.param
