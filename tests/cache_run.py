@@ -31,6 +31,11 @@ jax.monitoring.register_event_duration_secs_listener(_duration)
 jax.monitoring.register_event_listener(_count)
 
 
+def _quantities(model, q, qd, a):
+    return (jaxdyn.inverse_dynamics(model, q, qd, a), jaxdyn.mass_matrix(model, q),
+            jaxdyn.forward_dynamics(model, q, qd, a))
+
+
 def main():
     results = {}
     with warnings.catch_warnings(record=True) as caught:
@@ -39,10 +44,8 @@ def main():
             model = jaxdyn.robots.panda(dtype)
             rng = np.random.default_rng(0)
             q, qd, qdd = (np.asarray(rng.normal(size=(8, model.nv)), dtype) for _ in range(3))
-            batched = jax.jit(jax.vmap(lambda *x: (
-                jaxdyn.inverse_dynamics(model, *x), jaxdyn.mass_matrix(model, x[0]),
-                jaxdyn.forward_dynamics(model, *x))))
-            for name, out in zip(("ID", "M", "FD"), batched(q, qd, qdd)):
+            outs = jax.jit(jax.vmap(_quantities, in_axes=(None, 0, 0, 0)))(model, q, qd, qdd)
+            for name, out in zip(("ID", "M", "FD"), outs):
                 results[f"{name}/{np.dtype(dtype).name}"] = np.asarray(out).tobytes().hex()
     print("REPORT " + json.dumps({"results": results, **counts,
                                   "warnings": [str(w.message) for w in caught]}))

@@ -33,6 +33,7 @@ ROOT = os.path.dirname(HERE)
 PAGE = os.path.join(ROOT, "docs", "testing.md")
 RESULTS = os.path.join(HERE, "suite_times.json")
 MARKERS = ("<!-- suite-times:start -->", "<!-- suite-times:end -->")
+SWEEP_MARKERS = ("<!-- sweeps:start -->", "<!-- sweeps:end -->")
 
 #: pytest's arguments per mode: the Makefile's targets (its lint step aside).
 MODES = {
@@ -87,8 +88,8 @@ def read(folder: str) -> list[dict]:
 
 def totals(rows: list[dict]) -> dict:
     keys = ("wall", "trace", "lower", "compile", "cache_load", "compiles", "cache_hits")
-    out = {f"sum_{k}": round(sum(r[k] for r in rows), 1) for k in keys}
-    return out
+    return {f"sum_{k}": round(sum(r[k] for r in rows), 1) for k in keys
+            if all(k in r for r in rows)}
 
 
 def per_file(rows: list[dict]) -> list[tuple[str, dict]]:
@@ -111,17 +112,22 @@ def breakdown(rows: list[dict]) -> dict:
 
 def render(results: dict, tables: dict | None) -> str:
     """The page's section between the markers."""
-    lines = ["| run | cache | tests | wall | test time (both workers) | tracing + lowering | "
+    lines = ["| run | tests | wall | test time (both workers) | tracing + lowering | "
              "XLA compile | executables compiled / loaded from the cache | machine, date |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|"]
     for key in sorted(results):
         r = results[key]
+        if "sum_wall" not in r:  # measured by wall clock only
+            lines.append(f"| {key} | {r['tests']} | {r['wall']:.0f} s | - | - | - | - | "
+                         f"{r['machine']}, {r['date']} |")
+            continue
         xla = r["sum_compile"] - r["sum_cache_load"]
         lines.append(
-            f"| `{r['mode']}` | {r['cache']} | {r['tests']} | {r['wall']:.0f} s | "
+            f"| {key} | {r['tests']} | {r['wall']:.0f} s | "
             f"{r['sum_wall']:.0f} s | {r['sum_trace'] + r['sum_lower']:.0f} s | {xla:.0f} s | "
-            f"{int(r['sum_compiles'] - r['sum_cache_hits'])} / {int(r['sum_cache_hits'])} | "
-            f"{r['machine']}, {r['date']} |")
+            + (f"{int(r['sum_compiles'] - r['sum_cache_hits'])} / {int(r['sum_cache_hits'])}"
+               if "sum_compiles" in r else "-")
+            + f" | {r['machine']}, {r['date']} |")
     if not tables:
         return "\n".join(lines)
     total = tables["total_wall"]
@@ -142,10 +148,43 @@ def render(results: dict, tables: dict | None) -> str:
     return "\n".join(lines)
 
 
-def write_page(section: str, page: str = PAGE):
+def sweeps() -> list[tuple[tuple[str, ...], list[str], tuple[str, ...], tuple[str, ...]]]:
+    """Every registry sweep of the test files (a ``robots(...)`` call): (capabilities, the files
+    that use it, the robots make test-fast runs, the robots only make test runs)."""
+    import ast
+
+    sys.path.insert(0, HERE)
+    from models import fast_sample, names
+
+    found: dict[tuple[str, ...], set[str]] = collections.defaultdict(set)
+    for path in sorted(glob.glob(os.path.join(HERE, "test_*.py"))):
+        if os.path.basename(path) == "test_suite.py":  # the registry's own tests
+            continue
+        for node in ast.walk(ast.parse(open(path, encoding="utf-8").read())):
+            if (isinstance(node, ast.Call) and getattr(node.func, "id", None) == "robots"
+                    and all(isinstance(a, ast.Constant) for a in node.args)):
+                found[tuple(a.value for a in node.args)].add(os.path.basename(path))
+    out = []
+    for caps, files in sorted(found.items()):
+        selected = names(*caps)
+        fast = fast_sample(selected)
+        out.append((caps, sorted(files), fast, tuple(n for n in selected if n not in fast)))
+    return out
+
+
+def render_sweeps() -> str:
+    lines = ["| sweep (`robots(...)`) | test files | `make test-fast` | `make test` adds |",
+             "|---|---|---|---|"]
+    for caps, files, fast, rest in sweeps():
+        lines.append(f"| {', '.join(caps) or '(every robot)'} | {', '.join(files)} | "
+                     f"{', '.join(fast)} | {', '.join(rest) or '-'} |")
+    return "\n".join(lines)
+
+
+def write_page(section: str, page: str = PAGE, markers: tuple[str, str] = MARKERS):
     with open(page, encoding="utf-8") as f:
         text = f.read()
-    start, end = MARKERS
+    start, end = markers
     if start not in text or end not in text:
         raise SystemExit(f"{page} has no {start} ... {end} markers")
     head, rest = text.split(start, 1)
@@ -163,7 +202,14 @@ def main(argv=None):
     p.add_argument("--from", dest="folder", help="write the tables of a recorded run "
                    "(JAXDYN_TEST_TIMES folder) instead of running the suite")
     p.add_argument("--no-write", action="store_true", help="print, do not write")
+    p.add_argument("--sweeps", action="store_true",
+                   help="only rewrite the table of sweeps (no run)")
     a = p.parse_args(argv)
+    if a.sweeps:
+        print(render_sweeps())
+        if not a.no_write:
+            write_page(render_sweeps(), markers=SWEEP_MARKERS)
+        return
     mode = "make test-fast" if a.fast else "make test"
     results = json.load(open(RESULTS)) if os.path.exists(RESULTS) else {}
     tables = results.pop("tables", None)
@@ -173,7 +219,7 @@ def main(argv=None):
     else:
         folder = tempfile.mkdtemp(prefix="jaxdyn-times-")
         r = run(mode, a.warm, folder)
-        key = f"{mode} ({r['cache']})"
+        key = f"`{mode}`, {r['cache']} cache"
         results[key] = r
         if a.tables or (mode == "make test" and not a.warm):
             tables = {"run": f"`{mode}` ({r['cache']} cache, {r['date']})",
@@ -184,6 +230,7 @@ def main(argv=None):
         with open(RESULTS, "w") as f:
             json.dump({**results, "tables": tables}, f, indent=1)
         write_page(section)
+        write_page(render_sweeps(), markers=SWEEP_MARKERS)
 
 
 if __name__ == "__main__":
