@@ -26,15 +26,19 @@ demo: $(STAMP_CORE)
 lint: $(STAMP_TEST)
 	$(BIN)/ruff check jaxdyn tests benchmarks examples
 
-# Two workers (the CI machine has 2 cores); each test module stays on one worker so that its
-# compiled kernels are shared (conftest.py), the corpus' robots spread over both.
+# Two workers (the CI machine has 2 cores); each test module stays on one worker, the corpus'
+# robots spread over both. Compiled kernels are shared by the tests of a worker and, through
+# JAX's persistent compilation cache in .cache/jax, by both workers and later runs
+# (tests/conftest.py; docs/testing.md has the times, `python tests/suite_times.py` measures).
 PYTEST_WORKERS ?= 2
 
-# The whole suite: 15-20 minutes on 2 cores (not needed to use the library).
+# Everything (what CI runs; not needed to use the library): about 15 minutes on 2 cores.
 test: $(STAMP_TEST) lint
 	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadgroup --durations=15
 
-# 10-15 minutes on 2 cores: no example-robot-data corpus sweep, no tests marked slow.
+# The developers' loop: every test file in both dtypes, each robot sweep on its sample robots,
+# no example-robot-data corpus, no tests marked slow: 8-10 minutes on 2 cores from a fresh clone,
+# about 4 minutes once the compilation cache holds a run's executables.
 test-fast: $(STAMP_TEST) lint
 	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadgroup --durations=15 \
 		-m "not slow" --ignore=tests/test_corpus.py
@@ -49,4 +53,4 @@ bench: $(STAMP_BENCH)
 	$(BIN)/python -m benchmarks.run --readme cpu --mjx-batches 4096 --mjx-max-batch 256 --mjx-dtypes float32 --derivatives-max-batch 4096
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache
+	rm -rf $(VENV) .pytest_cache .ruff_cache .cache

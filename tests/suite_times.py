@@ -117,9 +117,11 @@ def render(results: dict, tables: dict | None) -> str:
              "|---|---|---|---|---|---|---|---|"]
     for key in sorted(results):
         r = results[key]
+        where = f"{r['machine']}, {r['date']}" + (
+            f"; calibration {r['calibration']}" if "calibration" in r else "")
         if "sum_wall" not in r:  # measured by wall clock only
             lines.append(f"| {key} | {r['tests']} | {r['wall']:.0f} s | - | - | - | - | "
-                         f"{r['machine']}, {r['date']} |")
+                         f"{where} |")
             continue
         xla = r["sum_compile"] - r["sum_cache_load"]
         lines.append(
@@ -127,7 +129,7 @@ def render(results: dict, tables: dict | None) -> str:
             f"{r['sum_wall']:.0f} s | {r['sum_trace'] + r['sum_lower']:.0f} s | {xla:.0f} s | "
             + (f"{int(r['sum_compiles'] - r['sum_cache_hits'])} / {int(r['sum_cache_hits'])}"
                if "sum_compiles" in r else "-")
-            + f" | {r['machine']}, {r['date']} |")
+            + f" | {where} |")
     if not tables:
         return "\n".join(lines)
     total = tables["total_wall"]
