@@ -100,11 +100,24 @@ def per_file(rows: list[dict]) -> list[tuple[str, dict]]:
     return sorted(table, key=lambda x: -x[1]["sum_wall"])
 
 
+def programs(rows: list[dict], n: int = 12) -> list[dict]:
+    """The programs that took the most XLA compile time (by JAX's name for them: the jitted
+    function's), with how many executables of that name were compiled or loaded."""
+    by_name = collections.defaultdict(lambda: [0, 0.0])
+    for r in rows:
+        for event, name, seconds in r.get("programs", []):
+            if event == "compile":
+                by_name[name][0] += 1
+                by_name[name][1] += seconds
+    top = sorted(by_name.items(), key=lambda x: -x[1][1])[:n]
+    return [{"name": name, "executables": k, "compile": round(t, 1)} for name, (k, t) in top]
+
+
 def breakdown(rows: list[dict]) -> dict:
     """Per-file totals and the slowest tests of one run (what the page's tables show)."""
     slowest = sorted(rows, key=lambda r: -r["wall"])[:15]
     return {"total_wall": round(sum(r["wall"] for r in rows), 1),
-            "per_file": per_file(rows),
+            "per_file": per_file(rows), "programs": programs(rows),
             "slowest": [{"test": r["test"], "wall": round(r["wall"], 1),
                          "trace": round(r["trace"] + r["lower"], 1),
                          "compile": round(r["compile"] - r["cache_load"], 1)} for r in slowest]}
@@ -147,6 +160,12 @@ def render(results: dict, tables: dict | None) -> str:
     for r in tables["slowest"]:
         lines.append(f"| `{r['test']}` | {r['wall']:.1f} s | {r['trace']:.1f} s | "
                      f"{r['compile']:.1f} s |")
+    if tables.get("programs"):
+        lines += ["", "The programs that took the most compile time (JAX's name: the jitted "
+                  "function; loads from the cache included):", "",
+                  "| program | executables | compile |", "|---|---|---|"]
+        for r in tables["programs"]:
+            lines.append(f"| `{r['name']}` | {r['executables']} | {r['compile']:.1f} s |")
     return "\n".join(lines)
 
 

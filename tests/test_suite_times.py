@@ -18,7 +18,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 def _row(test, wall, compile_=1.0, hits=0):
     return {"test": test, "wall": wall, "trace": 0.5, "lower": 0.3, "compile": compile_,
             "cache_load": 0.1 * hits, "compiles": 3, "cache_hits": hits, "worker": 1,
-            "start": 0.0}
+            "start": 0.0, "programs": [["trace", "f", 0.5], ["compile", f"jit({test[-1]})", compile_]]}
 
 
 def test_the_plugin_records_each_test(tmp_path):
@@ -36,6 +36,9 @@ def test_the_plugin_records_each_test(tmp_path):
     assert all(r["test"].split("::")[0].endswith("test_spatial.py") and r["wall"] > 0
                for r in rows)
     assert sum(r["compiles"] for r in rows) > 0 and sum(r["compile"] for r in rows) > 0
+    compiled = [p for r in rows for p in r["programs"] if p[0] == "compile"]
+    assert len(compiled) == sum(r["compiles"] for r in rows)
+    assert all(name.startswith("jit(") for _, name, _ in compiled)
 
 
 def test_tables_and_the_writer(tmp_path):
@@ -49,6 +52,7 @@ def test_tables_and_the_writer(tmp_path):
         in section
     assert "| tests/test_b.py | 1 | 5.0 s | 62 % | 0.8 s | 1.0 s | 3 |" in section
     assert section.index("tests/test_b.py") < section.index("tests/test_a.py")  # by wall
+    assert "| `jit(z)` | 1 | 1.0 s |" in section
     text = open(suite_times.PAGE, encoding="utf-8").read()
     copy = tmp_path / "testing.md"
     copy.write_text(text, encoding="utf-8")
