@@ -12,13 +12,18 @@ measurements):
   body count; the CPU's choice), ``"levels"`` (one vmapped step per tree depth; 1.2-1.5x
   faster ID and FD on a GPU), ``"unrolled"``.
 
-They are a model's static field ``Model.compute = (products, strategy)``, so a model with
+* ``kernels``: which batched kernels take the models of 1-dof joints and free roots
+  (``jaxdyn.kernels``): ``"chain"`` (one ``lax.scan`` per pass; the CPU's choice), ``"fused"``
+  (the tree unrolled into one Pallas kernel per block of states; the GPUs' choice, in interpret
+  mode on a CPU, for tests), ``"fused-xla"`` (the same unrolled code left to XLA). Only
+  ``inverse_dynamics``, ``bias_forces`` and ``gravity_forces`` have fused kernels so far.
+
+They are a model's static field ``Model.compute = (products, strategy, kernels)``, so a model with
 other options is another jit cache entry (a change recompiles; nothing global is mutated):
 ``model.with_compute(products="dot")``. ``"auto"`` (the default) takes the backend's choice
 (``BACKEND_PRODUCTS``, ``BACKEND_STRATEGY``) from ``jax.default_backend()`` when the kernel
 is traced; pass the options explicitly to compute on another backend than the default one
-(e.g. CPU arrays on a GPU host). The batched chain kernels (``jaxdyn.kernels``, every model
-with 1-dof joints and free roots) have no such choice.
+(e.g. CPU arrays on a GPU host).
 
 The environment variable ``JAXDYN_PRODUCTS`` (``columns`` or ``dot``), read once when jaxdyn
 is imported, replaces the backend's products for ``"auto"`` in the whole process (the test
@@ -40,28 +45,34 @@ import jax
 
 PRODUCT_CHOICES = ("auto", "columns", "dot")
 STRATEGY_CHOICES = ("auto", "scan", "unrolled", "levels")
+KERNEL_CHOICES = ("auto", "chain", "fused", "fused-xla")
 #: The backends' choices for ``"auto"`` (read-only).
 BACKEND_PRODUCTS = types.MappingProxyType({"cpu": "columns"})
 BACKEND_STRATEGY = types.MappingProxyType({"cpu": "scan", "gpu": "levels", "cuda": "levels",
                                            "rocm": "levels"})
-DEFAULT = ("auto", "auto")
+#: The batched kernels' choice for ``"auto"``: ``jaxdyn.kernels``' fused Pallas kernels on GPUs.
+BACKEND_KERNELS = types.MappingProxyType({"cpu": "chain", "gpu": "fused", "cuda": "fused",
+                                          "rocm": "fused"})
+DEFAULT = ("auto", "auto", "auto")
 
 #: ``JAXDYN_PRODUCTS`` at import (``"auto"``: the backend's).
 ENV_PRODUCTS = os.environ.get("JAXDYN_PRODUCTS", "auto")
 if ENV_PRODUCTS not in PRODUCT_CHOICES:
     raise ValueError(f"JAXDYN_PRODUCTS={ENV_PRODUCTS!r}; choose from {PRODUCT_CHOICES}")
 
-_IN_FORCE: contextvars.ContextVar[tuple[str, str]] = contextvars.ContextVar(
+_IN_FORCE: contextvars.ContextVar[tuple[str, str, str]] = contextvars.ContextVar(
     "jaxdyn_compute", default=DEFAULT)
 
 
-def check(products: str, strategy: str) -> tuple[str, str]:
-    """The validated ``(products, strategy)`` pair."""
+def check(products: str, strategy: str, kernels: str = "auto") -> tuple[str, str, str]:
+    """The validated ``(products, strategy, kernels)`` triple."""
     if products not in PRODUCT_CHOICES:
         raise ValueError(f"unknown products {products!r}; choose from {PRODUCT_CHOICES}")
     if strategy not in STRATEGY_CHOICES:
         raise ValueError(f"unknown tree strategy {strategy!r}; choose from {STRATEGY_CHOICES}")
-    return products, strategy
+    if kernels not in KERNEL_CHOICES:
+        raise ValueError(f"unknown kernels {kernels!r}; choose from {KERNEL_CHOICES}")
+    return products, strategy, kernels
 
 
 def products() -> str:
@@ -78,6 +89,18 @@ def strategy() -> str:
     return BACKEND_STRATEGY.get(jax.default_backend(), "scan") if choice == "auto" else choice
 
 
+def kernel_path() -> str:
+    """``"chain"``, ``"fused"`` or ``"fused-xla"``: the batched kernels of the kernel being
+    traced (for models that ``jaxdyn.kernels.supports``)."""
+    choice = _IN_FORCE.get()[2]
+    return BACKEND_KERNELS.get(jax.default_backend(), "chain") if choice == "auto" else choice
+
+
+def pallas_interpret() -> bool:
+    """Whether a Pallas kernel runs in interpret mode: on backends without Triton (the CPU)."""
+    return jax.default_backend() not in ("gpu", "cuda", "rocm")
+
+
 def scoped(fn):
     """``fn`` (whose first argument is a ``Model``, or an object with a ``.model``) runs with
     that model's compute options in force. Put it under ``jax.jit``, so that tracing sees it
@@ -87,7 +110,8 @@ def scoped(fn):
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         model = args[0] if args else kwargs[first]
-        options = getattr(getattr(model, "model", model), "compute", DEFAULT)
+        options = tuple(getattr(getattr(model, "model", model), "compute", DEFAULT))
+        options += DEFAULT[len(options):]
         token = _IN_FORCE.set(options)
         try:
             return fn(*args, **kwargs)

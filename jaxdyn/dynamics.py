@@ -131,6 +131,25 @@ def inverse_dynamics(model: Model, q, qd, qdd, f_ext=None):
     """
     q, qd, qdd = check_state(model, q=q, qd=qd, qdd=qdd)
     f_ext = check_external_forces(model, f_ext)
+    fused = _fused_inverse_dynamics(model, q, qd, qdd, f_ext)
+    if fused is not None:
+        return fused
+    return rigid_body_forces(model, q, qd, qdd, f_ext) + model.armature * qdd
+
+
+def _fused_inverse_dynamics(model: Model, q, qd, qdd, f_ext):
+    """``inverse_dynamics`` by ``jaxdyn.kernels.fused`` where the model's compute options pick
+    it (``jaxdyn.compute.kernel_path``: the default on GPUs); else None."""
+    path = compute.kernel_path()
+    if path == "chain" or not kernels.supports(model):
+        return None
+    return kernels.fused.inverse_dynamics_one(
+        model, q, qd, qdd, f_ext, impl="xla" if path == "fused-xla" else "pallas",
+        interpret=compute.pallas_interpret(), reference=_chain_inverse_dynamics)
+
+
+def _chain_inverse_dynamics(model: Model, q, qd, qdd, f_ext):
+    """``inverse_dynamics`` by the chain kernels (the fused path's derivatives in the model)."""
     return rigid_body_forces(model, q, qd, qdd, f_ext) + model.armature * qdd
 
 
@@ -140,7 +159,10 @@ def bias_forces(model: Model, q, qd, f_ext=None):
     """``h(q, qd) = c(q, qd) + g(q)`` (nv,) (minus ``J^T f_ext`` if given): MuJoCo's
     ``qfrc_bias``."""
     q, qd = check_state(model, q=q, qd=qd)
-    return rigid_body_forces(model, q, qd, jnp.zeros_like(qd), check_external_forces(model, f_ext))
+    f_ext = check_external_forces(model, f_ext)
+    zero = jnp.zeros_like(qd)  # so the armature's qdd term is zero (its velocity term stays)
+    fused = _fused_inverse_dynamics(model, q, qd, zero, f_ext)
+    return rigid_body_forces(model, q, qd, zero, f_ext) if fused is None else fused
 
 
 @jax.jit
@@ -149,7 +171,8 @@ def gravity_forces(model: Model, q):
     """``g(q)`` (nv,): the joint forces that hold the robot still against gravity."""
     q = check_state(model, q=q)
     zero = jnp.zeros(model.nv, jnp.result_type(q, model.dtype))
-    return rigid_body_forces(model, q, zero, zero)
+    fused = _fused_inverse_dynamics(model, q, zero, zero, None)
+    return rigid_body_forces(model, q, zero, zero) if fused is None else fused
 
 
 @jax.jit

@@ -126,8 +126,8 @@ class Model:
     gravity: jax.Array
     frame_rotation: jax.Array
     frame_translation: jax.Array
-    #: ``(products, strategy)``: how the general kernels are written (``jaxdyn.compute``).
-    compute: tuple[str, str] = _static(default=("auto", "auto"))
+    #: ``(products, strategy, kernels)``: how the kernels are written (``jaxdyn.compute``).
+    compute: tuple[str, str, str] = _static(default=("auto", "auto", "auto"))
 
     # ---- topology (derived from static fields; cheap, hashable) -----------------------------
 
@@ -241,13 +241,16 @@ class Model:
                     where = f" at {axis} {names[i]!r}"
             raise ModelError(f"Model.{name} holds a {what}{where}: {a[tuple(index)]}")
 
-    def with_compute(self, products: str | None = None, strategy: str | None = None) -> Model:
+    def with_compute(self, products: str | None = None, strategy: str | None = None,
+                     kernels: str | None = None) -> Model:
         """A copy with other compute options (``jaxdyn.compute``): ``products`` ``"auto"``,
         ``"columns"`` or ``"dot"``; ``strategy`` ``"auto"``, ``"scan"``, ``"levels"`` or
-        ``"unrolled"``. Same numbers; another compiled program."""
-        from .compute import check
+        ``"unrolled"``; ``kernels`` ``"auto"``, ``"chain"``, ``"fused"`` or ``"fused-xla"``.
+        Same numbers (to rounding); another compiled program."""
+        from .compute import DEFAULT, check
 
-        new = check(products or self.compute[0], strategy or self.compute[1])
+        old = tuple(self.compute) + DEFAULT[len(self.compute):]
+        new = check(products or old[0], strategy or old[1], kernels or old[2])
         return dataclasses.replace(self, compute=new)
 
     def astype(self, dtype) -> Model:

@@ -27,8 +27,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import chains, soa, spatial, tree
-from .model import PRISMATIC, Model
+from .. import chains, soa, spatial, tree
+from ..model import PRISMATIC, Model
 
 
 def supports(model: Model) -> bool:

@@ -1,0 +1,154 @@
+"""The fused kernels (``jaxdyn.kernels.fused``, issue 26) against the chain kernels and MJX on
+one GPU: the same states, in one process, medians of repeats.
+
+    python -m benchmarks.fused --robots panda,talos --batches 65536,1048576 --out f.json
+
+For each robot and dtype: the fused results against the chain kernels' (``jax.vmap`` of the
+public function) on 4096 states (max relative error), then each variant's compile seconds
+(``jit(f).lower(...).compile()``) and median run seconds: ``chain``, ``fused-xla``,
+``fused-pallas-b<block>`` for each ``--blocks``, and ``mjx`` (``--mjx``). Every row also gives
+the state bytes a kernel must move (inputs read once, outputs written once) over its run time,
+against the card's copy bandwidth measured in the same run (``x + 1`` over 4 GiB).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxdyn
+from jaxdyn.kernels import fused
+
+from . import run as bench
+
+KERNELS = ("inverse_dynamics",)
+
+
+def copy_bandwidth() -> float:
+    """Bytes read plus written per second by ``x + 1`` over 4 GiB (float32)."""
+    x = jnp.ones((1 << 30,), jnp.float32)
+    f = jax.jit(lambda a: a + 1.0)
+    f(x).block_until_ready()
+    ts = []
+    for _ in range(10):
+        t = time.perf_counter()
+        f(x).block_until_ready()
+        ts.append(time.perf_counter() - t)
+    del x
+    return 2 * 4 * 2**30 / float(np.median(ts))
+
+
+def variants(model, blocks):
+    """name -> batched function of (q, qd, qdd, tau)."""
+    chain = model.with_compute(kernels="chain")
+    out = {"chain": jax.vmap(lambda q, qd, qdd, tau: jaxdyn.inverse_dynamics(chain, q, qd, qdd)),
+           # the public function as a user calls it: the backend's default path
+           "public-auto": jax.vmap(lambda q, qd, qdd, tau: jaxdyn.inverse_dynamics(model, q, qd,
+                                                                                   qdd)),
+           "grad-chain": jax.vmap(jax.grad(lambda q, qd, qdd, tau: jnp.sum(
+               jaxdyn.inverse_dynamics(chain, q, qd, qdd) ** 2))),
+           "grad-auto": jax.vmap(jax.grad(lambda q, qd, qdd, tau: jnp.sum(
+               jaxdyn.inverse_dynamics(model, q, qd, qdd) ** 2))),
+           "fused-xla": lambda q, qd, qdd, tau: fused.inverse_dynamics(model, q, qd, qdd,
+                                                                       impl="xla")}
+    for b in blocks:
+        out[f"fused-pallas-b{b}"] = (lambda b: lambda q, qd, qdd, tau: fused.inverse_dynamics(
+            model, q, qd, qdd, impl="pallas", block=b))(b)
+    return out
+
+
+def state_bytes(model, dtype) -> int:
+    """q, qd, qdd read and tau written once."""
+    return (model.nq + 3 * model.nv) * np.dtype(dtype).itemsize
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--robots", default="panda,talos", type=lambda s: s.split(","))
+    p.add_argument("--batches", default="65536,1048576",
+                   type=lambda s: [int(x) for x in s.split(",")])
+    p.add_argument("--dtypes", default="float32", type=lambda s: s.split(","))
+    p.add_argument("--blocks", default="64,128,256", type=lambda s: [int(x) for x in s.split(",")])
+    p.add_argument("--mjx", action="store_true", help="time mjx.inverse too")
+    p.add_argument("--repeats", default=20, type=int)
+    p.add_argument("--out", default=None)
+    a = p.parse_args(argv)
+    jax.config.update("jax_enable_x64", True)  # float64 rows; float32 ones stay float32
+    bw = copy_bandwidth()
+    device = bench.device_name()
+    print(f"{device}; copy bandwidth {bw / 1e12:.2f} TB/s; jax {jax.__version__}")
+    rows = []
+    for robot in a.robots:
+        model64 = bench.load_robot(robot)
+        for dtype_name in a.dtypes:
+            dtype = np.dtype(dtype_name)
+            model = model64.astype(dtype)
+            fns = variants(model, a.blocks)
+            # Correctness first: every variant against the chain kernels on 4096 states.
+            check = [jnp.asarray(x, dtype) for x in bench.random_states(model64, 4096, seed=1)]
+            refs = {k: np.asarray(jax.jit(fns[k])(*check), np.float64)
+                    for k in ("chain", "grad-chain")}
+            errors = {}
+            for name, fn in fns.items():
+                ref = refs["grad-chain" if name.startswith("grad") else "chain"]
+                try:
+                    out = np.asarray(jax.jit(fn)(*check), np.float64)
+                    errors[name] = float(np.max(np.abs(out - ref)) / np.max(np.abs(ref)))
+                except Exception as e:  # noqa: BLE001  (its timing row says why)
+                    errors[name] = float("nan")
+                    print(f"  {name}: failed: {type(e).__name__}: {str(e)[:300]}")
+            print(robot, dtype_name, "max rel. error vs chain:",
+                  {k: f"{v:.1e}" for k, v in errors.items()})
+            for batch in a.batches:
+                states = [jax.device_put(jnp.asarray(x, dtype))
+                          for x in bench.random_states(model64, batch)]
+                timed = dict(fns)
+                for name, fn in timed.items():
+                    try:
+                        compile_s, run_s = bench.time_jax(fn, states, a.repeats)
+                    except Exception as e:  # noqa: BLE001  (a row that says why)
+                        print(f"  {name}: failed: {type(e).__name__}: {str(e)[:300]}")
+                        rows.append(dict(robot=robot, dtype=dtype_name, batch=batch,
+                                         variant=name, error=f"{type(e).__name__}: {e}"[:500]))
+                        continue
+                    rows.append(dict(robot=robot, dtype=dtype_name, batch=batch, variant=name,
+                                     compile_s=compile_s, run_s=run_s,
+                                     us_per_state=1e6 * run_s / batch,
+                                     states_per_s=batch / run_s,
+                                     bandwidth_fraction=state_bytes(model, dtype) * batch
+                                     / run_s / bw, max_rel_err_vs_chain=errors[name]))
+                if a.mjx:
+                    try:
+                        out = bench.bench_mjx(model64, "inverse_dynamics", [
+                            np.asarray(x) for x in bench.random_states(model64, batch)], dtype, a.repeats)
+                        rows.append(dict(robot=robot, dtype=dtype_name, batch=batch, variant="mjx",
+                                         compile_s=out[0], run_s=out[1],
+                                         us_per_state=1e6 * out[1] / batch,
+                                         states_per_s=batch / out[1]))
+                    except Exception as e:  # noqa: BLE001
+                        print(f"  mjx: failed: {type(e).__name__}: {str(e)[:300]}")
+                chain = next((r for r in rows if r.get("variant") == "chain" and r["batch"] == batch
+                              and r["robot"] == robot and r["dtype"] == dtype_name), None)
+                for r in rows:
+                    if (r["robot"], r["dtype"], r["batch"]) == (robot, dtype_name, batch) \
+                            and "run_s" in r:
+                        speedup = chain["run_s"] / r["run_s"] if chain else float("nan")
+                        print(f"  B={batch:>8} {r['variant']:<20} compile {r['compile_s']:6.2f} s"
+                              f"  {r['us_per_state'] * 1e3:8.3f} ns/state  "
+                              f"{r['states_per_s'] / 1e6:9.1f} M/s  x{speedup:5.2f} vs chain"
+                              + (f"  {100 * r['bandwidth_fraction']:.1f} % of copy bw"
+                                 if "bandwidth_fraction" in r else ""))
+    result = {"device": device, "copy_bandwidth": bw, "jax": jax.__version__, "rows": rows}
+    if a.out:
+        with open(a.out, "w") as f:
+            json.dump(result, f, indent=1)
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,109 @@
+"""The fused kernels (jaxdyn.kernels.fused, issue 26) against the chain kernels, on the CPU: the
+Pallas kernels in interpret mode (what runs on a GPU, lowered to HLO instead of Triton) and
+the same unrolled code on XLA, for every test robot the chain kernels take, in both dtypes;
+their custom vmap and differentiation rules; their errors."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import assert_close
+from models import get, robots, stacked_states
+
+import jaxdyn
+from jaxdyn.kernels import fused
+
+#: Every test robot the chain kernels (and so the fused ones) take.
+CASES = robots("chain_kernels", dtypes="both")
+
+
+def _quantities(model, q, qd, qdd, f_ext):
+    """vmapped ID (with wrenches), bias and gravity forces: the fused kernels' public uses."""
+    return (jax.vmap(lambda *a: jaxdyn.inverse_dynamics(model, *a))(q, qd, qdd, f_ext),
+            jax.vmap(lambda *a: jaxdyn.bias_forces(model, *a))(q, qd),
+            jax.vmap(lambda q: jaxdyn.gravity_forces(model, q))(q))
+
+
+_quantities_jit = jax.jit(_quantities)
+_inverse_dynamics_jit = jax.jit(lambda m, *a: jax.vmap(
+    lambda *s: jaxdyn.inverse_dynamics(m, *s))(*a))
+
+
+@pytest.mark.parametrize("kind, dtype", CASES)
+def test_fused_kernels_match_the_chain_kernels(kind, dtype):
+    """The Pallas kernel (interpreted: Talos' compiles in about 40 s on the CPU) for ID with
+    wrenches; the same generated code on XLA for ID, bias and gravity forces."""
+    model = get(kind, dtype)
+    q, qd, qdd, _ = stacked_states(model, range(3), dtype)
+    f_ext = jnp.asarray(np.random.default_rng(3).normal(size=(3, model.nbodies, 6)), dtype)
+    ref = _quantities_jit(model.with_compute(kernels="chain"), q, qd, qdd, f_ext)
+    out = _quantities_jit(model.with_compute(kernels="fused-xla"), q, qd, qdd, f_ext)
+    for what, a, b in zip(("inverse_dynamics", "bias_forces", "gravity_forces"), out, ref):
+        assert a.dtype == b.dtype == dtype
+        assert_close(a, b, dtype, what=f"{what} (fused-xla, {kind})")
+    pallas = _inverse_dynamics_jit(model.with_compute(kernels="fused"), q, qd, qdd, f_ext)
+    assert pallas.dtype == dtype
+    assert_close(pallas, ref[0], dtype, what=f"inverse_dynamics (fused, {kind})")
+
+
+def test_blocks_masks_and_the_direct_call(dtype=np.float32):
+    """Batches that are not a multiple of the block: the last block is masked, every row is
+    written, and each row is its own state's result."""
+    model = get("chain_two_free", dtype)
+    q, qd, qdd, _ = stacked_states(model, range(7), dtype)
+    ref = jax.vmap(lambda *a: jaxdyn.inverse_dynamics(model.with_compute(kernels="chain"), *a))(
+        q, qd, qdd)
+    for block in (2, 4, 8):
+        out = fused.inverse_dynamics(model, q, qd, qdd, block=block, interpret=True)
+        assert out.shape == (7, model.nv) and bool(jnp.all(jnp.isfinite(out)))
+        assert_close(out, ref, dtype, what=f"block {block}")
+    assert_close(fused.inverse_dynamics(model, q[3:4], qd[3:4], qdd[3:4], interpret=True)[0],
+                 ref[3], dtype)
+
+
+def test_derivatives_and_vmap_over_the_model(dtype=np.float64):
+    """jacfwd, grad (in the state and in the model's numbers) and vmap over the model's numbers
+    through the fused path's custom rules (jaxdyn.kernels.fused._one_state) equal the chain
+    kernels'."""
+    model = get("chain_two_free", dtype)
+    q, qd, qdd, _ = stacked_states(model, range(3), dtype)
+
+    def loss(m, q, qd, qdd):
+        return jnp.sum(jax.vmap(lambda *a: jaxdyn.inverse_dynamics(m, *a))(q, qd, qdd) ** 2)
+
+    @jax.jit
+    def everything(m):
+        jac = jax.jacfwd(lambda v: jaxdyn.inverse_dynamics(m, q[0], v, qdd[0]))(qd[0])
+        grad_state = jax.grad(loss, argnums=(1, 2, 3))(m, q, qd, qdd)
+        grad_model = jax.grad(loss)(m, q, qd, qdd)
+        scales = jnp.array([0.5, 1.0, 2.0], dtype)
+        per_model = jax.vmap(lambda s: jaxdyn.inverse_dynamics(
+            dataclasses.replace(m, mass=m.mass * s), q[0], qd[0], qdd[0]))(scales)
+        return jac, grad_state, (grad_model.mass, grad_model.joint_axis), per_model
+
+    want = everything(model.with_compute(kernels="chain"))
+    got = everything(model.with_compute(kernels="fused"))
+    for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+        assert_close(a, b, dtype)
+
+
+def test_errors():
+    model = get("chain_two_free", np.float64)
+    q, qd, qdd, _ = stacked_states(model, range(2), np.float64)
+    with pytest.raises(ValueError, match=r"qd: expected shape \(B, 20\)"):
+        fused.inverse_dynamics(model, q, qd[:, :3], qdd, impl="xla")
+    with pytest.raises(ValueError, match="unknown impl 'cuda'"):
+        fused.inverse_dynamics(model, q, qd, qdd, impl="cuda")
+    with pytest.raises(ValueError, match=r"f_ext: expected shape \(2, 10, 6\)"):
+        fused.inverse_dynamics(model, q, qd, qdd, np.zeros((2, 6)), impl="xla")
+    with pytest.raises(ValueError, match="unknown kernels 'triton'"):
+        model.with_compute(kernels="triton")
+    ball = get("mixed_tree", np.float64)
+    qb, qdb, qddb, _ = stacked_states(ball, range(2), np.float64)
+    with pytest.raises(ValueError, match="1-dof joints and free-joint roots only"):
+        fused.inverse_dynamics(ball, qb, qdb, qddb, impl="xla")
+    # The public functions keep the general kernels for such models, whatever the option.
+    out = jaxdyn.inverse_dynamics(ball.with_compute(kernels="fused"), qb[0], qdb[0], qddb[0])
+    assert_close(out, jaxdyn.inverse_dynamics(ball, qb[0], qdb[0], qddb[0]), np.float64)
