@@ -46,19 +46,23 @@ def copy_bandwidth() -> float:
 def variants(model, blocks):
     """name -> batched function of (q, qd, qdd, tau)."""
     chain = model.with_compute(kernels="chain")
+    pallas = model.with_compute(kernels="fused")
     out = {"chain": jax.vmap(lambda q, qd, qdd, tau: jaxdyn.inverse_dynamics(chain, q, qd, qdd)),
-           # the public function as a user calls it: the backend's default path
-           "public-auto": jax.vmap(lambda q, qd, qdd, tau: jaxdyn.inverse_dynamics(model, q, qd,
-                                                                                   qdd)),
+           # the public function on the fused path (its custom_vmap rule: one kernel call)
+           "public-fused": jax.vmap(lambda q, qd, qdd, tau: jaxdyn.inverse_dynamics(
+               pallas, q, qd, qdd)),
            "grad-chain": jax.vmap(jax.grad(lambda q, qd, qdd, tau: jnp.sum(
                jaxdyn.inverse_dynamics(chain, q, qd, qdd) ** 2))),
-           "grad-auto": jax.vmap(jax.grad(lambda q, qd, qdd, tau: jnp.sum(
-               jaxdyn.inverse_dynamics(model, q, qd, qdd) ** 2))),
+           "grad-fused": jax.vmap(jax.grad(lambda q, qd, qdd, tau: jnp.sum(
+               jaxdyn.inverse_dynamics(pallas, q, qd, qdd) ** 2))),
            "fused-xla": lambda q, qd, qdd, tau: fused.inverse_dynamics(model, q, qd, qdd,
                                                                        impl="xla")}
+    def pallas_block(b):
+        return lambda q, qd, qdd, tau: fused.inverse_dynamics(model, q, qd, qdd, impl="pallas",
+                                                              block=b)
+
     for b in blocks:
-        out[f"fused-pallas-b{b}"] = (lambda b: lambda q, qd, qdd, tau: fused.inverse_dynamics(
-            model, q, qd, qdd, impl="pallas", block=b))(b)
+        out[f"fused-pallas-b{b}"] = pallas_block(b)
     return out
 
 
@@ -124,14 +128,19 @@ def main(argv=None):
                                      / run_s / bw, max_rel_err_vs_chain=errors[name]))
                 if a.mjx:
                     try:
-                        out = bench.bench_mjx(model64, "inverse_dynamics", [
-                            np.asarray(x) for x in bench.random_states(model64, batch)], dtype, a.repeats)
+                        mjx_states = [np.asarray(x) for x in bench.random_states(model64, batch)]
+                        out = bench.bench_mjx(model64, "inverse_dynamics", mjx_states, dtype,
+                                              a.repeats)
                         rows.append(dict(robot=robot, dtype=dtype_name, batch=batch, variant="mjx",
                                          compile_s=out[0], run_s=out[1],
                                          us_per_state=1e6 * out[1] / batch,
                                          states_per_s=batch / out[1]))
                     except Exception as e:  # noqa: BLE001
                         print(f"  mjx: failed: {type(e).__name__}: {str(e)[:300]}")
+                if a.out:  # after every batch: a run stopped at its time limit keeps its rows
+                    with open(a.out, "w") as f:
+                        json.dump({"device": device, "copy_bandwidth": bw, "jax": jax.__version__,
+                                   "rows": rows}, f, indent=1)
                 chain = next((r for r in rows if r.get("variant") == "chain" and r["batch"] == batch
                               and r["robot"] == robot and r["dtype"] == dtype_name), None)
                 for r in rows:

@@ -13,10 +13,11 @@ measurements):
   faster ID and FD on a GPU), ``"unrolled"``.
 
 * ``kernels``: which batched kernels take the models of 1-dof joints and free roots
-  (``jaxdyn.kernels``): ``"chain"`` (one ``lax.scan`` per pass; the CPU's choice), ``"fused"``
-  (the tree unrolled into one Pallas kernel per block of states; the GPUs' choice, in interpret
+  (``jaxdyn.kernels``): ``"chain"`` (one ``lax.scan`` per pass; the default), ``"fused"``
+  (the tree unrolled into one Pallas kernel per block of states, meant for GPUs; in interpret
   mode on a CPU, for tests), ``"fused-xla"`` (the same unrolled code left to XLA). Only
-  ``inverse_dynamics``, ``bias_forces`` and ``gravity_forces`` have fused kernels so far.
+  ``inverse_dynamics``, ``bias_forces`` and ``gravity_forces`` have fused kernels so far, and
+  they become the GPUs' default once measured there (``BACKEND_KERNELS``).
 
 They are a model's static field ``Model.compute = (products, strategy, kernels)``, so a model with
 other options is another jit cache entry (a change recompiles; nothing global is mutated):
@@ -50,9 +51,11 @@ KERNEL_CHOICES = ("auto", "chain", "fused", "fused-xla")
 BACKEND_PRODUCTS = types.MappingProxyType({"cpu": "columns"})
 BACKEND_STRATEGY = types.MappingProxyType({"cpu": "scan", "gpu": "levels", "cuda": "levels",
                                            "rocm": "levels"})
-#: The batched kernels' choice for ``"auto"``: ``jaxdyn.kernels``' fused Pallas kernels on GPUs.
-BACKEND_KERNELS = types.MappingProxyType({"cpu": "chain", "gpu": "fused", "cuda": "fused",
-                                          "rocm": "fused"})
+#: The batched kernels' choice for ``"auto"``: the chain kernels everywhere until the fused
+#: kernels' Triton lowering has been run and timed on a GPU (issue 26; not yet: they are
+#: checked on the CPU in interpret mode only), then "fused" on GPUs.
+BACKEND_KERNELS = types.MappingProxyType({"cpu": "chain", "gpu": "chain", "cuda": "chain",
+                                          "rocm": "chain"})
 DEFAULT = ("auto", "auto", "auto")
 
 #: ``JAXDYN_PRODUCTS`` at import (``"auto"``: the backend's).

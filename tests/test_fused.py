@@ -15,37 +15,51 @@ from models import get, robots, stacked_states
 import jaxdyn
 from jaxdyn.kernels import fused
 
-#: Every test robot the chain kernels (and so the fused ones) take.
-CASES = robots("chain_kernels", dtypes="both")
+#: Every test robot the chain kernels (and so the fused ones) take, in both dtypes; Talos in
+#: float32 only (its two programs compile in about 80 s on the CPU; its paths, a free root with
+#: branching 1-dof chains, are those of solo12, chain_floating and chain_two_free in float64).
+CASES = [c for c in robots("chain_kernels", dtypes="both")
+         if c.values != ("talos_reduced", np.float64)]
 
 
-def _quantities(model, q, qd, qdd, f_ext):
-    """vmapped ID (with wrenches), bias and gravity forces: the fused kernels' public uses."""
-    return (jax.vmap(lambda *a: jaxdyn.inverse_dynamics(model, *a))(q, qd, qdd, f_ext),
-            jax.vmap(lambda *a: jaxdyn.bias_forces(model, *a))(q, qd),
+def _inverse_dynamics(model, q, qd, qdd, f_ext):
+    return jax.vmap(lambda *s: jaxdyn.inverse_dynamics(model, *s))(q, qd, qdd, f_ext)
+
+
+def _bias_and_gravity(model, q, qd):
+    return (jax.vmap(lambda *a: jaxdyn.bias_forces(model, *a))(q, qd),
             jax.vmap(lambda q: jaxdyn.gravity_forces(model, q))(q))
 
 
-_quantities_jit = jax.jit(_quantities)
-_inverse_dynamics_jit = jax.jit(lambda m, *a: jax.vmap(
-    lambda *s: jaxdyn.inverse_dynamics(m, *s))(*a))
+_inverse_dynamics_jit = jax.jit(_inverse_dynamics)
+_bias_and_gravity_jit = jax.jit(_bias_and_gravity)
 
 
 @pytest.mark.parametrize("kind, dtype", CASES)
 def test_fused_kernels_match_the_chain_kernels(kind, dtype):
-    """The Pallas kernel (interpreted: Talos' compiles in about 40 s on the CPU) for ID with
-    wrenches; the same generated code on XLA for ID, bias and gravity forces."""
+    """ID with wrenches by the Pallas kernel (interpreted) and by the same generated code on
+    XLA. (Each is one program per robot and dtype; Talos' compile in about 16 s apiece here.)"""
     model = get(kind, dtype)
     q, qd, qdd, _ = stacked_states(model, range(3), dtype)
     f_ext = jnp.asarray(np.random.default_rng(3).normal(size=(3, model.nbodies, 6)), dtype)
-    ref = _quantities_jit(model.with_compute(kernels="chain"), q, qd, qdd, f_ext)
-    out = _quantities_jit(model.with_compute(kernels="fused-xla"), q, qd, qdd, f_ext)
-    for what, a, b in zip(("inverse_dynamics", "bias_forces", "gravity_forces"), out, ref):
-        assert a.dtype == b.dtype == dtype
-        assert_close(a, b, dtype, what=f"{what} (fused-xla, {kind})")
-    pallas = _inverse_dynamics_jit(model.with_compute(kernels="fused"), q, qd, qdd, f_ext)
-    assert pallas.dtype == dtype
-    assert_close(pallas, ref[0], dtype, what=f"inverse_dynamics (fused, {kind})")
+    ref = _inverse_dynamics_jit(model.with_compute(kernels="chain"), q, qd, qdd, f_ext)
+    for path in ("fused", "fused-xla"):
+        out = _inverse_dynamics_jit(model.with_compute(kernels=path), q, qd, qdd, f_ext)
+        assert out.dtype == dtype
+        assert_close(out, ref, dtype, what=f"inverse_dynamics ({path}, {kind})")
+
+
+@pytest.mark.parametrize("kind", ["chain_two_free",
+                                  pytest.param("panda", marks=pytest.mark.slow)])
+def test_bias_and_gravity_forces(kind, dtype):
+    """The bias and gravity forces take the fused kernel with zero accelerations (and
+    velocities): the armature's velocity term stays, its acceleration term drops."""
+    model = get(kind, dtype)
+    q, qd, _, _ = stacked_states(model, range(3), dtype)
+    ref = _bias_and_gravity_jit(model.with_compute(kernels="chain"), q, qd)
+    out = _bias_and_gravity_jit(model.with_compute(kernels="fused"), q, qd)
+    for what, a, b in zip(("bias_forces", "gravity_forces"), out, ref):
+        assert_close(a, b, dtype, what=f"{what} ({kind})")
 
 
 def test_blocks_masks_and_the_direct_call(dtype=np.float32):

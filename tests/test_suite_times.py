@@ -18,7 +18,8 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 def _row(test, wall, compile_=1.0, hits=0):
     return {"test": test, "wall": wall, "trace": 0.5, "lower": 0.3, "compile": compile_,
             "cache_load": 0.1 * hits, "compiles": 3, "cache_hits": hits, "worker": 1,
-            "start": 0.0, "programs": [["trace", "f", 0.5], ["compile", f"jit({test[-1]})", compile_]]}
+            "start": 0.0,
+            "programs": [["trace", "f", 0.5], ["compile", f"jit({test[-1]})", compile_]]}
 
 
 def test_the_plugin_records_each_test(tmp_path):

@@ -209,8 +209,12 @@ def rnea_columns(top: Topology, param, q, qd, qdd, f_ext=None):
 # ---- the two programs ---------------------------------------------------------------------
 
 
+def _column(x, i):
+    return x[:, i]
+
+
 def _xla(top: Topology, params, states: dict, f_ext):
-    cols = {k: (lambda x: (lambda i: x[:, i]))(x) for k, x in states.items()}
+    cols = {k: functools.partial(_column, x) for k, x in states.items()}
     fe = None if f_ext is None else (lambda b, k: f_ext[:, b, k])
     tau = rnea_columns(top, lambda k: params[k], cols["q"], cols["qd"], cols["qdd"], fe)
     return jnp.stack(tau, axis=-1)
@@ -309,7 +313,7 @@ def _instantiate(primal, tangent):
     return np.zeros(np.shape(primal), jax.dtypes.float0)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _one_state(impl: str, interpret: bool, reference):
     """``(model, q, qd, qdd, f_ext) -> tau`` of ONE state whose ``jax.vmap`` runs the batched
     kernel once (``custom_vmap``) and whose derivatives are exact: ``custom_jvp`` gives the
