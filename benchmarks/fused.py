@@ -3,7 +3,8 @@ one GPU: the same states, in one process, medians of repeats.
 
     python -m benchmarks.fused --robots panda,talos --batches 65536,1048576 --out f.json
 
-For each robot and dtype: the fused results against the chain kernels' (``jax.vmap`` of the
+For each robot, dtype and kernel (``--kernels``: inverse dynamics, with the reverse-mode
+gradient of a loss through it as ``grad-*``, and the mass matrix): the fused results against the chain kernels' (``jax.vmap`` of the
 public function) on 4096 states (max relative error), then each variant's compile seconds
 (``jit(f).lower(...).compile()``) and median run seconds: ``chain``, ``fused-xla``,
 ``fused-pallas-b<block>`` for each ``--blocks``, and ``mjx`` (``--mjx``). Every row also gives
@@ -26,8 +27,6 @@ from jaxdyn.kernels import fused
 
 from . import run as bench
 
-KERNELS = ("inverse_dynamics",)
-
 
 def copy_bandwidth() -> float:
     """Bytes read plus written per second by ``x + 1`` over 4 GiB (float32)."""
@@ -43,32 +42,35 @@ def copy_bandwidth() -> float:
     return 2 * 4 * 2**30 / float(np.median(ts))
 
 
-def variants(model, blocks):
-    """name -> batched function of (q, qd, qdd, tau)."""
+def variants(model, blocks, kernel):
+    """name -> batched function of (q, qd, qdd, tau) for ``kernel``."""
     chain = model.with_compute(kernels="chain")
     pallas = model.with_compute(kernels="fused")
-    out = {"chain": jax.vmap(lambda q, qd, qdd, tau: jaxdyn.inverse_dynamics(chain, q, qd, qdd)),
-           # the public function on the fused path (its custom_vmap rule: one kernel call)
-           "public-fused": jax.vmap(lambda q, qd, qdd, tau: jaxdyn.inverse_dynamics(
-               pallas, q, qd, qdd)),
-           "grad-chain": jax.vmap(jax.grad(lambda q, qd, qdd, tau: jnp.sum(
-               jaxdyn.inverse_dynamics(chain, q, qd, qdd) ** 2))),
-           "grad-fused": jax.vmap(jax.grad(lambda q, qd, qdd, tau: jnp.sum(
-               jaxdyn.inverse_dynamics(pallas, q, qd, qdd) ** 2))),
-           "fused-xla": lambda q, qd, qdd, tau: fused.inverse_dynamics(model, q, qd, qdd,
-                                                                       impl="xla")}
-    def pallas_block(b):
-        return lambda q, qd, qdd, tau: fused.inverse_dynamics(model, q, qd, qdd, impl="pallas",
-                                                              block=b)
-
+    if kernel == "mass_matrix":
+        one = lambda m: jax.vmap(lambda q, qd, qdd, tau: jaxdyn.mass_matrix(m, q))
+        out = {"chain": one(chain), "public-fused": one(pallas),
+               "fused-xla": lambda q, qd, qdd, tau: fused.mass_matrix(model, q, impl="xla")}
+        batched = lambda b: lambda q, qd, qdd, tau: fused.mass_matrix(model, q, block=b)
+    else:
+        one = lambda m: jax.vmap(lambda q, qd, qdd, tau: jaxdyn.inverse_dynamics(m, q, qd, qdd))
+        grad = lambda m: jax.vmap(jax.grad(lambda q, qd, qdd, tau: jnp.sum(
+            jaxdyn.inverse_dynamics(m, q, qd, qdd) ** 2)))
+        # public-fused: the public function on the fused path (its custom_vmap: one call)
+        out = {"chain": one(chain), "public-fused": one(pallas), "grad-chain": grad(chain),
+               "grad-fused": grad(pallas),
+               "fused-xla": lambda q, qd, qdd, tau: fused.inverse_dynamics(model, q, qd, qdd,
+                                                                           impl="xla")}
+        batched = lambda b: lambda q, qd, qdd, tau: fused.inverse_dynamics(model, q, qd, qdd,
+                                                                           block=b)
     for b in blocks:
-        out[f"fused-pallas-b{b}"] = pallas_block(b)
+        out[f"fused-pallas-b{b}"] = batched(b)
     return out
 
 
-def state_bytes(model, dtype) -> int:
-    """q, qd, qdd read and tau written once."""
-    return (model.nq + 3 * model.nv) * np.dtype(dtype).itemsize
+def state_bytes(model, dtype, kernel) -> int:
+    """Inputs read and outputs written once: q, qd, qdd and tau (ID); q and M (M)."""
+    n = model.nq + model.nv ** 2 if kernel == "mass_matrix" else model.nq + 3 * model.nv
+    return n * np.dtype(dtype).itemsize
 
 
 def main(argv=None):
@@ -78,7 +80,9 @@ def main(argv=None):
                    type=lambda s: [int(x) for x in s.split(",")])
     p.add_argument("--dtypes", default="float32", type=lambda s: s.split(","))
     p.add_argument("--blocks", default="64,128,256", type=lambda s: [int(x) for x in s.split(",")])
-    p.add_argument("--mjx", action="store_true", help="time mjx.inverse too")
+    p.add_argument("--kernels", default="inverse_dynamics,mass_matrix",
+                   type=lambda s: s.split(","))
+    p.add_argument("--mjx", action="store_true", help="time MJX too")
     p.add_argument("--repeats", default=20, type=int)
     p.add_argument("--out", default=None)
     a = p.parse_args(argv)
@@ -89,14 +93,14 @@ def main(argv=None):
     rows = []
     for robot in a.robots:
         model64 = bench.load_robot(robot)
-        for dtype_name in a.dtypes:
+        for dtype_name, kernel in [(d, k) for d in a.dtypes for k in a.kernels]:
             dtype = np.dtype(dtype_name)
             model = model64.astype(dtype)
-            fns = variants(model, a.blocks)
+            fns = variants(model, a.blocks, kernel)
             # Correctness first: every variant against the chain kernels on 4096 states.
             check = [jnp.asarray(x, dtype) for x in bench.random_states(model64, 4096, seed=1)]
             refs = {k: np.asarray(jax.jit(fns[k])(*check), np.float64)
-                    for k in ("chain", "grad-chain")}
+                    for k in ("chain", "grad-chain") if k in fns}
             errors = {}
             for name, fn in fns.items():
                 ref = refs["grad-chain" if name.startswith("grad") else "chain"]
@@ -106,7 +110,7 @@ def main(argv=None):
                 except Exception as e:  # noqa: BLE001  (its timing row says why)
                     errors[name] = float("nan")
                     print(f"  {name}: failed: {type(e).__name__}: {str(e)[:300]}")
-            print(robot, dtype_name, "max rel. error vs chain:",
+            print(robot, kernel, dtype_name, "max rel. error vs chain:",
                   {k: f"{v:.1e}" for k, v in errors.items()})
             for batch in a.batches:
                 states = [jax.device_put(jnp.asarray(x, dtype))
@@ -117,21 +121,23 @@ def main(argv=None):
                         compile_s, run_s = bench.time_jax(fn, states, a.repeats)
                     except Exception as e:  # noqa: BLE001  (a row that says why)
                         print(f"  {name}: failed: {type(e).__name__}: {str(e)[:300]}")
-                        rows.append(dict(robot=robot, dtype=dtype_name, batch=batch,
+                        rows.append(dict(robot=robot, kernel=kernel, dtype=dtype_name, batch=batch,
                                          variant=name, error=f"{type(e).__name__}: {e}"[:500]))
                         continue
-                    rows.append(dict(robot=robot, dtype=dtype_name, batch=batch, variant=name,
+                    rows.append(dict(robot=robot, kernel=kernel, dtype=dtype_name, batch=batch,
+                                     variant=name,
                                      compile_s=compile_s, run_s=run_s,
                                      us_per_state=1e6 * run_s / batch,
                                      states_per_s=batch / run_s,
-                                     bandwidth_fraction=state_bytes(model, dtype) * batch
+                                     bandwidth_fraction=state_bytes(model, dtype, kernel) * batch
                                      / run_s / bw, max_rel_err_vs_chain=errors[name]))
                 if a.mjx:
                     try:
                         mjx_states = [np.asarray(x) for x in bench.random_states(model64, batch)]
-                        out = bench.bench_mjx(model64, "inverse_dynamics", mjx_states, dtype,
+                        out = bench.bench_mjx(model64, kernel, mjx_states, dtype,
                                               a.repeats)
-                        rows.append(dict(robot=robot, dtype=dtype_name, batch=batch, variant="mjx",
+                        rows.append(dict(robot=robot, kernel=kernel, dtype=dtype_name, batch=batch,
+                                         variant="mjx",
                                          compile_s=out[0], run_s=out[1],
                                          us_per_state=1e6 * out[1] / batch,
                                          states_per_s=batch / out[1]))
@@ -141,13 +147,14 @@ def main(argv=None):
                     with open(a.out, "w") as f:
                         json.dump({"device": device, "copy_bandwidth": bw, "jax": jax.__version__,
                                    "rows": rows}, f, indent=1)
-                chain = next((r for r in rows if r.get("variant") == "chain" and r["batch"] == batch
-                              and r["robot"] == robot and r["dtype"] == dtype_name), None)
-                for r in rows:
-                    if (r["robot"], r["dtype"], r["batch"]) == (robot, dtype_name, batch) \
-                            and "run_s" in r:
+                here = [r for r in rows if (r["robot"], r["kernel"], r["dtype"], r["batch"])
+                        == (robot, kernel, dtype_name, batch)]
+                chain = next((r for r in here if r["variant"] == "chain" and "run_s" in r), None)
+                for r in here:
+                    if "run_s" in r:
                         speedup = chain["run_s"] / r["run_s"] if chain else float("nan")
-                        print(f"  B={batch:>8} {r['variant']:<20} compile {r['compile_s']:6.2f} s"
+                        print(f"  {kernel[:2]} B={batch:>8} {r['variant']:<20} "
+                              f"compile {r['compile_s']:6.2f} s"
                               f"  {r['us_per_state'] * 1e3:8.3f} ns/state  "
                               f"{r['states_per_s'] / 1e6:9.1f} M/s  x{speedup:5.2f} vs chain"
                               + (f"  {100 * r['bandwidth_fraction']:.1f} % of copy bw"

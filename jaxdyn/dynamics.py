@@ -204,9 +204,19 @@ def mass_matrix(model: Model, q):
     of its ancestors, with ``Sw`` the dof axes and ``IC`` the subtree inertias in that frame.
     """
     q = check_state(model, q=q)
+    path = compute.kernel_path()
+    if kernels.supports(model) and path != "chain":
+        return kernels.fused.mass_matrix_one(
+            model, q, impl="xla" if path == "fused-xla" else "pallas",
+            interpret=compute.pallas_interpret(), reference=_chain_mass_matrix)
     if kernels.supports(model):
-        return kernels.crba(model, q) + jnp.diag(model.armature).astype(q.dtype)
+        return _chain_mass_matrix(model, q)
     return mass_matrix_general(model, q)
+
+
+def _chain_mass_matrix(model: Model, q):
+    """``mass_matrix`` by the chain kernels (the fused path's derivatives)."""
+    return kernels.crba(model, q) + jnp.diag(model.armature).astype(q.dtype)
 
 
 def mass_matrix_general(model: Model, q):

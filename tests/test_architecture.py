@@ -91,7 +91,7 @@ def test_modules_import_only_their_layer_or_below():
 
 
 def test_the_layering_check_sees_imports():
-    """The checker is not vacuous: it finds the kernels module importing the traversal."""
+    """The checker is not vacuous: it finds the chain kernels importing the traversal."""
     layers, modules = _layers(), _modules()
-    assert "tree" in _imports("kernels", modules["kernels"])
-    assert _layer_of("kernels", layers) > _layer_of("tree", layers)
+    assert "tree" in _imports("kernels.chain", modules["kernels.chain"])
+    assert _layer_of("kernels.chain", layers) > _layer_of("tree", layers)

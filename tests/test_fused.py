@@ -23,7 +23,9 @@ CASES = [c for c in robots("chain_kernels", dtypes="both")
 
 
 def _inverse_dynamics(model, q, qd, qdd, f_ext):
-    return jax.vmap(lambda *s: jaxdyn.inverse_dynamics(model, *s))(q, qd, qdd, f_ext)
+    """vmapped ID (with wrenches) and mass matrix."""
+    return (jax.vmap(lambda *s: jaxdyn.inverse_dynamics(model, *s))(q, qd, qdd, f_ext),
+            jax.vmap(lambda q: jaxdyn.mass_matrix(model, q))(q))
 
 
 def _bias_and_gravity(model, q, qd):
@@ -37,16 +39,18 @@ _bias_and_gravity_jit = jax.jit(_bias_and_gravity)
 
 @pytest.mark.parametrize("kind, dtype", CASES)
 def test_fused_kernels_match_the_chain_kernels(kind, dtype):
-    """ID with wrenches by the Pallas kernel (interpreted) and by the same generated code on
-    XLA. (Each is one program per robot and dtype; Talos' compile in about 16 s apiece here.)"""
+    """ID with wrenches and M by the Pallas kernels (interpreted) and by the same generated
+    code on XLA; M exactly symmetric. (One program per robot, dtype and path.)"""
     model = get(kind, dtype)
     q, qd, qdd, _ = stacked_states(model, range(3), dtype)
     f_ext = jnp.asarray(np.random.default_rng(3).normal(size=(3, model.nbodies, 6)), dtype)
     ref = _inverse_dynamics_jit(model.with_compute(kernels="chain"), q, qd, qdd, f_ext)
     for path in ("fused", "fused-xla"):
-        out = _inverse_dynamics_jit(model.with_compute(kernels=path), q, qd, qdd, f_ext)
-        assert out.dtype == dtype
-        assert_close(out, ref, dtype, what=f"inverse_dynamics ({path}, {kind})")
+        tau, M = _inverse_dynamics_jit(model.with_compute(kernels=path), q, qd, qdd, f_ext)
+        assert tau.dtype == M.dtype == dtype
+        assert_close(tau, ref[0], dtype, what=f"inverse_dynamics ({path}, {kind})")
+        assert_close(M, ref[1], dtype, what=f"mass_matrix ({path}, {kind})")
+        assert bool(jnp.all(M == jnp.swapaxes(M, 1, 2))), f"M not symmetric ({path}, {kind})"
 
 
 @pytest.mark.parametrize("kind", ["chain_two_free",
@@ -78,7 +82,8 @@ def test_blocks_masks_and_the_direct_call(dtype=np.float32):
 
 
 def test_derivatives_and_vmap_over_the_model(dtype=np.float64):
-    """jacfwd, grad (in the state and in the model's numbers) and vmap over the model's numbers
+    """jacfwd (of ID and M), grad (in the state and in the model's numbers) and vmap over the
+    model's numbers
     through the fused path's custom rules (jaxdyn.kernels.fused._one_state) equal the chain
     kernels'."""
     model = get("chain_two_free", dtype)
@@ -95,7 +100,8 @@ def test_derivatives_and_vmap_over_the_model(dtype=np.float64):
         scales = jnp.array([0.5, 1.0, 2.0], dtype)
         per_model = jax.vmap(lambda s: jaxdyn.inverse_dynamics(
             dataclasses.replace(m, mass=m.mass * s), q[0], qd[0], qdd[0]))(scales)
-        return jac, grad_state, (grad_model.mass, grad_model.joint_axis), per_model
+        jac_M = jax.jacfwd(lambda x: jaxdyn.mass_matrix(m, x))(q[0])
+        return jac, grad_state, (grad_model.mass, grad_model.joint_axis), per_model, jac_M
 
     want = everything(model.with_compute(kernels="chain"))
     got = everything(model.with_compute(kernels="fused"))

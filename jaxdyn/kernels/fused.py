@@ -206,6 +206,59 @@ def rnea_columns(top: Topology, param, q, qd, qdd, f_ext=None):
     return tau
 
 
+def crba_columns(top: Topology, param, q):
+    """``M(q)`` with armature (``dynamics.mass_matrix``), unrolled: composite inertias tips to
+    root, then each dof's column ``F = Ic S`` carried up to its ancestors' dofs.
+
+    Args: as ``rnea_columns``. Returns: the nv * nv entries of M, row-major."""
+    X, Ic = {}, {}
+    for b in range(top.nbodies):
+        X[b] = (_free_pose(top, param, q, b) if top.joint_types[b] == FREE
+                else _joint_pose(top, param, q, b))
+        Ic[b] = (param(WIDTH * b + OFFSET["m"][0]), _field(param, b, "h"), _field(param, b, "I"))
+    for b in reversed(range(top.nbodies)):
+        p = top.parents[b]
+        if p >= 0:
+            Ic[p] = soa.tree_add(Ic[p], soa.inertia_to_parent(X[b], Ic[b]))
+    zero = 0.0 * q(0)
+    M = [[zero] * top.nv for _ in range(top.nv)]
+
+    def motions(b):
+        """(dof, S) of body b's dofs: unit motions for a free root."""
+        o = top.v_offsets[b]
+        if top.joint_types[b] == FREE:
+            unit = lambda k: tuple(tuple(1.0 if 3 * h + e == k else 0.0 for e in range(3))
+                                   for h in range(2))
+            return [(o + k, unit(k)) for k in range(6)]
+        axis, z = _field(param, b, "S"), (0.0, 0.0, 0.0)
+        return [(o, (z, axis) if top.joint_types[b] == PRISMATIC else (axis, z))]
+
+    def project(b, F):
+        """``S_b^T F`` for each dof of body b."""
+        if top.joint_types[b] == FREE:
+            return [(top.v_offsets[b] + k, (F[0] + F[1])[k]) for k in range(6)]
+        (d, S), = motions(b)
+        return [(d, soa.spatial_dot(S, F))]
+
+    armature = lambda i: param(WIDTH * top.nbodies + i)
+    for b in range(top.nbodies):
+        for d, S in motions(b):
+            F = soa.inertia_times(Ic[b], S)
+            j = b
+            while True:
+                for d2, value in project(j, F):
+                    if d2 <= d:  # the upper triangle (ancestors' dofs come first), mirrored
+                        M[d2][d] = value
+                        M[d][d2] = value
+                if top.parents[j] < 0:
+                    break
+                F = soa.force_to_parent(X[j], F)
+                j = top.parents[j]
+        for d, _ in motions(b):
+            M[d][d] = M[d][d] + armature(d)
+    return [M[i][k] for i in range(top.nv) for k in range(top.nv)]
+
+
 # ---- the two programs ---------------------------------------------------------------------
 
 
@@ -213,29 +266,27 @@ def _column(x, i):
     return x[:, i]
 
 
-def _xla(top: Topology, params, states: dict, f_ext):
-    cols = {k: functools.partial(_column, x) for k, x in states.items()}
-    fe = None if f_ext is None else (lambda b, k: f_ext[:, b, k])
-    tau = rnea_columns(top, lambda k: params[k], cols["q"], cols["qd"], cols["qdd"], fe)
-    return jnp.stack(tau, axis=-1)
+def _xla(generate, params, inputs: dict):
+    """``generate(param, columns)`` on whole columns of the batch, for XLA to fuse."""
+    cols = {k: functools.partial(_column, x) for k, x in inputs.items()}
+    batch = next(iter(inputs.values())).shape[:1]
+    outs = generate(lambda k: params[k], cols)  # an entry may not depend on the state
+    return jnp.stack([jnp.broadcast_to(x, batch) for x in outs], axis=-1)
 
 
-def _pallas(top: Topology, params, states: dict, f_ext, block: int, interpret: bool):
+def _pallas(generate, params, inputs: dict, width: int, block: int, interpret: bool,
+            name: str):
+    """``generate(param, columns)`` as one Pallas program per ``block`` states: masked column
+    loads of the inputs (B, k), scalar loads of ``params``, masked column stores of the
+    ``width`` outputs."""
     from jax.experimental import pallas as pl
     from jax.experimental.pallas import triton as plt
 
-    batch = states["q"].shape[0]
-    dtype = states["q"].dtype
-    names = list(states)
-    inputs = [params] + [states[k] for k in names]
-    if f_ext is not None:
-        inputs.append(f_ext.reshape(batch, -1))
+    names = list(inputs)
+    batch, dtype = inputs[names[0]].shape[0], inputs[names[0]].dtype
 
-    def kernel(*refs):
-        p_ref, *state_refs = refs[:1 + len(names)]
-        rest = refs[1 + len(names):]
-        fe_ref = rest[0] if f_ext is not None else None
-        out_ref = rest[-1]
+    def kernel(p_ref, *refs):
+        out_ref = refs[-1]
         start = pl.program_id(0) * block
         rows = pl.ds(start, block)
         valid = start + jnp.arange(block) < batch
@@ -246,62 +297,83 @@ def _pallas(top: Topology, params, states: dict, f_ext, block: int, interpret: b
                 return plt.load(ref.at[rows, jnp.int32(i)], mask=valid, other=0.0)
             return load
 
-        cols = {k: column(r) for k, r in zip(names, state_refs)}
-        param = functools.cache(lambda k: p_ref[k])
-        fe = None
-        if fe_ref is not None:
-            fe_col = column(fe_ref)
-            fe = lambda b, k: fe_col(6 * b + k)
-        tau = rnea_columns(top, param, cols["q"], cols["qd"], cols["qdd"], fe)
-        for i, t in enumerate(tau):
-            plt.store(out_ref.at[rows, jnp.int32(i)], t.astype(dtype), mask=valid)
+        cols = {k: column(r) for k, r in zip(names, refs[:-1])}
+        outs = generate(functools.cache(lambda k: p_ref[k]), cols)
+        for i, x in enumerate(outs):
+            x = jnp.broadcast_to(jnp.asarray(x, dtype), (block,))
+            plt.store(out_ref.at[rows, jnp.int32(i)], x, mask=valid)
 
     call = pl.pallas_call(
-        kernel, out_shape=jax.ShapeDtypeStruct((batch, top.nv), dtype),
+        kernel, out_shape=jax.ShapeDtypeStruct((batch, width), dtype),
         grid=(pl.cdiv(batch, block),), interpret=interpret,
         compiler_params=plt.CompilerParams(num_warps=max(1, block // 32), num_stages=1),
-        name=f"jaxdyn_rnea_{top.nbodies}b")
-    return call(*inputs)
+        name=name)
+    return call(params, *(inputs[k] for k in names))
+
+
+def _states(top: Topology, **arrays) -> dict:
+    """The batched state arrays, checked ((B, nq) / (B, nv) / (B, nbodies, 6)) and cast to
+    their common dtype; ``f_ext`` flattened to (B, 6 nbodies)."""
+    given = {k: jnp.asarray(v) for k, v in arrays.items() if v is not None}
+    dtype = jnp.result_type(*given.values())
+    if not jnp.issubdtype(dtype, jnp.floating):
+        dtype = jnp.result_type(float)
+    batch = given["q"].shape[0] if given["q"].ndim == 2 else "?"
+    width = {"q": (top.nq,), "qd": (top.nv,), "qdd": (top.nv,), "f_ext": (top.nbodies, 6)}
+    out = {}
+    for name, x in given.items():
+        if x.shape != (batch, *width[name]):
+            shape = ", ".join(map(str, (batch, *width[name]) if name == "f_ext"
+                                  else ("B", *width[name])))
+            raise ValueError(f"{name}: expected shape ({shape}) with B = {batch}, got {x.shape}")
+        out[name] = x.astype(dtype).reshape(x.shape[0], -1)
+    return out
+
+
+def _run(generate, model: Model, inputs: dict, width: int, impl: str, block: int,
+         interpret: bool, name: str):
+    if impl not in IMPLS:
+        raise ValueError(f"unknown impl {impl!r}; choose from {IMPLS}")
+    params = parameters(model, inputs["q"].dtype)
+    if impl == "xla":
+        return _xla(generate, params, inputs)
+    return _pallas(generate, params, inputs, width, block, interpret, name)
 
 
 def inverse_dynamics(model: Model, q, qd, qdd, f_ext=None, *, impl: str = "pallas",
                      block: int = 128, interpret: bool = False):
-    """Batched ``dynamics.inverse_dynamics``: (B, nq), (B, nv), (B, nv) [, (B, nbodies, 6)]
-    -> tau (B, nv), armature included. ``impl`` ``"pallas"`` or ``"xla"`` (module notes);
-    ``interpret`` runs the Pallas kernel without a GPU."""
-    if impl not in IMPLS:
-        raise ValueError(f"unknown impl {impl!r}; choose from {IMPLS}")
+    """Batched ``dynamics.inverse_dynamics`` (Pinocchio's ``rnea``): (B, nq), (B, nv), (B, nv)
+    [, (B, nbodies, 6)] -> tau (B, nv), armature included. ``impl`` ``"pallas"`` or ``"xla"``
+    (module notes); ``interpret`` runs the Pallas kernel without a GPU."""
     top = Topology.of(model)
-    q, qd, qdd = jnp.asarray(q), jnp.asarray(qd), jnp.asarray(qdd)
-    dtype = jnp.result_type(q, qd, qdd)
-    expected = {"q": top.nq, "qd": top.nv, "qdd": top.nv}
-    states = {}
-    for name, x in zip(expected, (q, qd, qdd)):
-        if x.ndim != 2 or x.shape[1] != expected[name] or x.shape[0] != q.shape[0]:
-            raise ValueError(f"{name}: expected shape (B, {expected[name]}) with B = "
-                             f"{q.shape[0] if q.ndim == 2 else '?'}, got {x.shape}")
-        states[name] = x.astype(dtype)
-    if f_ext is not None:
-        f_ext = jnp.asarray(f_ext, dtype)
-        if f_ext.shape != (q.shape[0], top.nbodies, 6):
-            raise ValueError(f"f_ext: expected shape ({q.shape[0]}, {top.nbodies}, 6), got "
-                             f"{f_ext.shape}")
-    params = parameters(model, dtype)
-    if impl == "xla":
-        return _xla(top, params, states, f_ext)
-    return _pallas(top, params, states, f_ext, block, interpret)
+    inputs = _states(top, q=q, qd=qd, qdd=qdd, f_ext=f_ext)
+
+    def generate(param, cols):
+        fe = None
+        if "f_ext" in cols:
+            fe = lambda b, k: cols["f_ext"](6 * b + k)
+        return rnea_columns(top, param, cols["q"], cols["qd"], cols["qdd"], fe)
+
+    return _run(generate, model, inputs, top.nv, impl, block, interpret,
+                f"jaxdyn_rnea_{top.nbodies}b")
+
+
+def mass_matrix(model: Model, q, *, impl: str = "pallas", block: int = 128,
+                interpret: bool = False):
+    """Batched ``dynamics.mass_matrix`` (Pinocchio's ``crba``): (B, nq) -> M (B, nv, nv),
+    armature on the diagonal, exactly symmetric."""
+    top = Topology.of(model)
+    inputs = _states(top, q=q)
+    out = _run(lambda param, cols: crba_columns(top, param, cols["q"]), model, inputs,
+               top.nv * top.nv, impl, block, interpret, f"jaxdyn_crba_{top.nbodies}b")
+    return out.reshape(out.shape[0], top.nv, top.nv)
+
+
+#: The batched kernels by name: ``(model, *states, impl=, interpret=)``.
+BATCHED = {"inverse_dynamics": inverse_dynamics, "mass_matrix": mass_matrix}
 
 
 # ---- one state, as the public functions take it ----------------------------------------------
-
-
-def _batched_call(impl: str, interpret: bool, model, q, qd, qdd, f_ext):
-    return inverse_dynamics(model, q, qd, qdd, f_ext, impl=impl, interpret=interpret)
-
-
-def _xla_one(model, q, qd, qdd, f_ext):
-    return inverse_dynamics(model, q[None], qd[None], qdd[None],
-                            None if f_ext is None else f_ext[None], impl="xla")[0]
 
 
 def _instantiate(primal, tangent):
@@ -313,36 +385,46 @@ def _instantiate(primal, tangent):
     return np.zeros(np.shape(primal), jax.dtypes.float0)
 
 
+def _batched(name: str, impl: str, interpret: bool, model, *states):
+    return BATCHED[name](model, *states, impl=impl, interpret=interpret)
+
+
+def _xla_one(name: str, model, *states):
+    add = lambda x: None if x is None else x[None]
+    return _batched(name, "xla", False, model, *map(add, states))[0]
+
+
 @functools.cache
-def _one_state(impl: str, interpret: bool, reference):
-    """``(model, q, qd, qdd, f_ext) -> tau`` of ONE state whose ``jax.vmap`` runs the batched
-    kernel once (``custom_vmap``) and whose derivatives are exact: ``custom_jvp`` gives the
-    forward-mode derivative of ``reference`` (the same function by the chain kernels), linear in
-    the tangents, so reverse mode transposes it. (Autodiff of the unrolled code itself, measured
-    on the CPU: 24-46 s to compile a 10-body tree's jacfwd and grad when the model is a jit
-    argument, as every one of its numbers is sliced apart; fused derivative kernels are to come.)"""
+def _one_state(name: str, impl: str, interpret: bool, reference):
+    """``(model, *state) -> result`` of ONE state (``BATCHED[name]``'s) whose ``jax.vmap`` runs
+    the batched kernel once (``custom_vmap``) and whose derivatives are exact: ``custom_jvp``
+    gives the forward-mode derivative of ``reference`` (the same function by the chain
+    kernels), linear in the tangents, so reverse mode transposes it. (Autodiff of the unrolled
+    code itself, measured on the CPU: 24-46 s to compile a 10-body tree's jacfwd and grad when
+    the model is a jit argument, as every one of its numbers is sliced apart; fused derivative
+    kernels are to come.)"""
 
     @jax.custom_batching.custom_vmap
-    def one(model, q, qd, qdd, f_ext):
-        return _batched_call(impl, interpret, model, q[None], qd[None], qdd[None],
-                             None if f_ext is None else f_ext[None])[0]
+    def one(model, *states):
+        add = lambda x: None if x is None else x[None]
+        return _batched(name, impl, interpret, model, *map(add, states))[0]
 
     @one.def_vmap
-    def one_vmap(axis_size, in_batched, model, q, qd, qdd, f_ext):
+    def one_vmap(axis_size, in_batched, model, *states):
         model_b, *state_b = in_batched
         if any(jax.tree_util.tree_leaves(model_b)):
             # A vmap over the model's numbers: every state has its own parameters, which the
             # kernel does not take; the same code on XLA does.
             axes = jax.tree_util.tree_map(lambda b: 0 if b else None, tuple(in_batched))
-            return jax.vmap(_xla_one, in_axes=axes, axis_size=axis_size)(
-                model, q, qd, qdd, f_ext), True
+            return jax.vmap(functools.partial(_xla_one, name), in_axes=axes,
+                            axis_size=axis_size)(model, *states), True
         full = lambda x, b: x if b or x is None else jnp.broadcast_to(x, (axis_size,) + x.shape)
-        q, qd, qdd, f_ext = (full(x, b) for x, b in zip((q, qd, qdd, f_ext), state_b))
-        return _batched_call(impl, interpret, model, q, qd, qdd, f_ext), True
+        states = [full(x, b) for x, b in zip(states, state_b)]
+        return _batched(name, impl, interpret, model, *states), True
 
     @jax.custom_jvp
-    def differentiable(model, q, qd, qdd, f_ext):
-        return one(model, q, qd, qdd, f_ext)
+    def differentiable(model, *states):
+        return one(model, *states)
 
     @functools.partial(differentiable.defjvp, symbolic_zeros=True)
     def differentiable_jvp(primals, tangents):
@@ -358,6 +440,12 @@ def inverse_dynamics_one(model: Model, q, qd, qdd, f_ext=None, *, reference,
     """``dynamics.inverse_dynamics`` of ONE state (nq,), (nv,), (nv,) [, (nbodies, 6)] by the
     fused kernel: under ``jax.vmap`` the batch runs as one kernel call; ``jax.jvp``,
     ``jax.grad`` and ``jax.jacfwd`` are exact (``_one_state``). ``reference``: the same
-    function of ``(model, q, qd, qdd, f_ext)`` by other kernels, for derivatives in the model's
-    numbers."""
-    return _one_state(impl, interpret, reference)(model, q, qd, qdd, f_ext)
+    function of ``(model, q, qd, qdd, f_ext)`` by other kernels, for the derivatives."""
+    return _one_state("inverse_dynamics", impl, interpret, reference)(model, q, qd, qdd, f_ext)
+
+
+def mass_matrix_one(model: Model, q, *, reference, impl: str = "pallas",
+                    interpret: bool = False):
+    """``dynamics.mass_matrix`` of ONE configuration (nq,) by the fused kernel (as
+    ``inverse_dynamics_one``); ``reference(model, q)`` gives its derivatives."""
+    return _one_state("mass_matrix", impl, interpret, reference)(model, q)
