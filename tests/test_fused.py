@@ -16,16 +16,26 @@ import jaxdyn
 from jaxdyn.kernels import fused
 
 #: Every test robot the chain kernels (and so the fused ones) take, in both dtypes; Talos in
-#: float32 only (its two programs compile in about 80 s on the CPU; its paths, a free root with
-#: branching 1-dof chains, are those of solo12, chain_floating and chain_two_free in float64).
+#: float32 only and through the Pallas kernel only (interpreted, it compiles in about 40 s on
+#: the CPU; its paths, a free root with branching 1-dof chains, are those of solo12,
+#: chain_floating and chain_two_free in float64).
 CASES = [c for c in robots("chain_kernels", dtypes="both")
          if c.values != ("talos_reduced", np.float64)]
 
+#: The mass matrix's unrolled program grows with dofs times depth (Talos': over 8 minutes to
+#: compile here); its paths (free roots, branches at the root, mid-chain and at a free base,
+#: prismatic and revolute joints) are swept on these robots.
+MASS_CASES = robots("chain_paths", dtypes="both") + [
+    pytest.param("planar_2r", np.float32, id="planar_2r-float32"),
+    pytest.param("panda", np.float64, id="panda-float64")]
+
 
 def _inverse_dynamics(model, q, qd, qdd, f_ext):
-    """vmapped ID (with wrenches) and mass matrix."""
-    return (jax.vmap(lambda *s: jaxdyn.inverse_dynamics(model, *s))(q, qd, qdd, f_ext),
-            jax.vmap(lambda q: jaxdyn.mass_matrix(model, q))(q))
+    return jax.vmap(lambda *s: jaxdyn.inverse_dynamics(model, *s))(q, qd, qdd, f_ext)
+
+
+def _mass_matrix(model, q):
+    return jax.vmap(lambda q: jaxdyn.mass_matrix(model, q))(q)
 
 
 def _bias_and_gravity(model, q, qd):
@@ -34,22 +44,34 @@ def _bias_and_gravity(model, q, qd):
 
 
 _inverse_dynamics_jit = jax.jit(_inverse_dynamics)
+_mass_matrix_jit = jax.jit(_mass_matrix)
 _bias_and_gravity_jit = jax.jit(_bias_and_gravity)
 
 
 @pytest.mark.parametrize("kind, dtype", CASES)
-def test_fused_kernels_match_the_chain_kernels(kind, dtype):
-    """ID with wrenches and M by the Pallas kernels (interpreted) and by the same generated
-    code on XLA; M exactly symmetric. (One program per robot, dtype and path.)"""
+def test_fused_inverse_dynamics_matches_the_chain_kernels(kind, dtype):
+    """ID with wrenches by the Pallas kernel (interpreted) and by the same generated code on
+    XLA (one program per robot, dtype and path)."""
     model = get(kind, dtype)
     q, qd, qdd, _ = stacked_states(model, range(3), dtype)
     f_ext = jnp.asarray(np.random.default_rng(3).normal(size=(3, model.nbodies, 6)), dtype)
     ref = _inverse_dynamics_jit(model.with_compute(kernels="chain"), q, qd, qdd, f_ext)
+    for path in ("fused",) if kind == "talos_reduced" else ("fused", "fused-xla"):
+        tau = _inverse_dynamics_jit(model.with_compute(kernels=path), q, qd, qdd, f_ext)
+        assert tau.dtype == dtype
+        assert_close(tau, ref, dtype, what=f"inverse_dynamics ({path}, {kind})")
+
+
+@pytest.mark.parametrize("kind, dtype", MASS_CASES)
+def test_fused_mass_matrix_matches_the_chain_kernels(kind, dtype):
+    """M by both programs, exactly symmetric."""
+    model = get(kind, dtype)
+    q, _, _, _ = stacked_states(model, range(3), dtype)
+    ref = _mass_matrix_jit(model.with_compute(kernels="chain"), q)
     for path in ("fused", "fused-xla"):
-        tau, M = _inverse_dynamics_jit(model.with_compute(kernels=path), q, qd, qdd, f_ext)
-        assert tau.dtype == M.dtype == dtype
-        assert_close(tau, ref[0], dtype, what=f"inverse_dynamics ({path}, {kind})")
-        assert_close(M, ref[1], dtype, what=f"mass_matrix ({path}, {kind})")
+        M = _mass_matrix_jit(model.with_compute(kernels=path), q)
+        assert M.dtype == dtype
+        assert_close(M, ref, dtype, what=f"mass_matrix ({path}, {kind})")
         assert bool(jnp.all(M == jnp.swapaxes(M, 1, 2))), f"M not symmetric ({path}, {kind})"
 
 
