@@ -4,8 +4,9 @@ one GPU: the same states, in one process, medians of repeats.
     python -m benchmarks.fused --robots panda,talos --batches 65536,1048576 --out f.json
 
 For each robot, dtype and kernel (``--kernels``: inverse dynamics, with the reverse-mode
-gradient of a loss through it as ``grad-*``, and the mass matrix): the fused results against the chain kernels' (``jax.vmap`` of the
-public function) on 4096 states (max relative error), then each variant's compile seconds
+gradient of a loss through it as ``grad-*``, and the mass matrix): the fused results against
+the chain kernels' (``jax.vmap`` of the public function) on 4096 states (max relative error),
+then each variant's compile seconds
 (``jit(f).lower(...).compile()``) and median run seconds: ``chain``, ``fused-xla``,
 ``fused-pallas-b<block>`` for each ``--blocks``, and ``mjx`` (``--mjx``). Every row also gives
 the state bytes a kernel must move (inputs read once, outputs written once) over its run time,
