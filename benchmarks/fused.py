@@ -26,6 +26,7 @@ import numpy as np
 import jaxdyn
 from jaxdyn.kernels import fused
 
+from . import common
 from . import run as bench
 
 
@@ -52,6 +53,16 @@ def variants(model, blocks, kernel):
         out = {"chain": one(chain), "public-fused": one(pallas),
                "fused-xla": lambda q, qd, qdd, tau: fused.mass_matrix(model, q, impl="xla")}
         batched = lambda b: lambda q, qd, qdd, tau: fused.mass_matrix(model, q, block=b)
+    elif kernel == "forward_dynamics":
+        one = lambda m: jax.vmap(lambda q, qd, qdd, tau: jaxdyn.forward_dynamics(m, q, qd, tau))
+        grad = lambda m: jax.vmap(jax.grad(lambda q, qd, qdd, tau: jnp.sum(
+            jaxdyn.forward_dynamics(m, q, qd, tau) ** 2)))
+        out = {"chain": one(chain), "public-fused": one(pallas), "grad-chain": grad(chain),
+               "grad-fused": grad(pallas),
+               "fused-xla": lambda q, qd, qdd, tau: fused.forward_dynamics(model, q, qd, tau,
+                                                                           impl="xla")}
+        batched = lambda b: lambda q, qd, qdd, tau: fused.forward_dynamics(model, q, qd, tau,
+                                                                           block=b)
     else:
         one = lambda m: jax.vmap(lambda q, qd, qdd, tau: jaxdyn.inverse_dynamics(m, q, qd, qdd))
         grad = lambda m: jax.vmap(jax.grad(lambda q, qd, qdd, tau: jnp.sum(
@@ -69,7 +80,8 @@ def variants(model, blocks, kernel):
 
 
 def state_bytes(model, dtype, kernel) -> int:
-    """Inputs read and outputs written once: q, qd, qdd and tau (ID); q and M (M)."""
+    """Inputs read and outputs written once: q, qd, qdd and tau (ID); q, qd, tau and qdd (FD);
+    q and M (M)."""
     n = model.nq + model.nv ** 2 if kernel == "mass_matrix" else model.nq + 3 * model.nv
     return n * np.dtype(dtype).itemsize
 
@@ -81,7 +93,7 @@ def main(argv=None):
                    type=lambda s: [int(x) for x in s.split(",")])
     p.add_argument("--dtypes", default="float32", type=lambda s: s.split(","))
     p.add_argument("--blocks", default="64,128,256", type=lambda s: [int(x) for x in s.split(",")])
-    p.add_argument("--kernels", default="inverse_dynamics,mass_matrix",
+    p.add_argument("--kernels", default="inverse_dynamics,mass_matrix,forward_dynamics",
                    type=lambda s: s.split(","))
     p.add_argument("--mjx", action="store_true", help="time MJX too")
     p.add_argument("--repeats", default=20, type=int)
@@ -89,17 +101,17 @@ def main(argv=None):
     a = p.parse_args(argv)
     jax.config.update("jax_enable_x64", True)  # float64 rows; float32 ones stay float32
     bw = copy_bandwidth()
-    device = bench.device_name()
-    print(f"{device}; copy bandwidth {bw / 1e12:.2f} TB/s; jax {jax.__version__}")
+    device = common.device_name()
+    print(f"{device}; copy bandwidth {bw / 1e12:.2f} TB/s\n{common.machine_line()}")
     rows = []
     for robot in a.robots:
-        model64 = bench.load_robot(robot)
+        model64 = common.load_robot(robot)
         for dtype_name, kernel in [(d, k) for d in a.dtypes for k in a.kernels]:
             dtype = np.dtype(dtype_name)
             model = model64.astype(dtype)
             fns = variants(model, a.blocks, kernel)
             # Correctness first: every variant against the chain kernels on 4096 states.
-            check = [jnp.asarray(x, dtype) for x in bench.random_states(model64, 4096, seed=1)]
+            check = [jnp.asarray(x, dtype) for x in common.random_states(model64, 4096, seed=1)]
             refs = {k: np.asarray(jax.jit(fns[k])(*check), np.float64)
                     for k in ("chain", "grad-chain") if k in fns}
             errors = {}
@@ -115,11 +127,11 @@ def main(argv=None):
                   {k: f"{v:.1e}" for k, v in errors.items()})
             for batch in a.batches:
                 states = [jax.device_put(jnp.asarray(x, dtype))
-                          for x in bench.random_states(model64, batch)]
+                          for x in common.random_states(model64, batch)]
                 timed = dict(fns)
                 for name, fn in timed.items():
                     try:
-                        compile_s, run_s = bench.time_jax(fn, states, a.repeats)
+                        compile_s, run_s = common.time_jax(fn, states, a.repeats)
                     except Exception as e:  # noqa: BLE001  (a row that says why)
                         print(f"  {name}: failed: {type(e).__name__}: {str(e)[:300]}")
                         rows.append(dict(robot=robot, kernel=kernel, dtype=dtype_name, batch=batch,
@@ -134,7 +146,7 @@ def main(argv=None):
                                      / run_s / bw, max_rel_err_vs_chain=errors[name]))
                 if a.mjx:
                     try:
-                        mjx_states = [np.asarray(x) for x in bench.random_states(model64, batch)]
+                        mjx_states = [np.asarray(x) for x in common.random_states(model64, batch)]
                         out = bench.bench_mjx(model64, kernel, mjx_states, dtype,
                                               a.repeats)
                         rows.append(dict(robot=robot, kernel=kernel, dtype=dtype_name, batch=batch,
@@ -146,8 +158,8 @@ def main(argv=None):
                         print(f"  mjx: failed: {type(e).__name__}: {str(e)[:300]}")
                 if a.out:  # after every batch: a run stopped at its time limit keeps its rows
                     with open(a.out, "w") as f:
-                        json.dump({"device": device, "copy_bandwidth": bw, "jax": jax.__version__,
-                                   "rows": rows}, f, indent=1)
+                        json.dump({"device": device, "machine": common.machine(),
+                                   "copy_bandwidth": bw, "rows": rows}, f, indent=1)
                 here = [r for r in rows if (r["robot"], r["kernel"], r["dtype"], r["batch"])
                         == (robot, kernel, dtype_name, batch)]
                 chain = next((r for r in here if r["variant"] == "chain" and "run_s" in r), None)
@@ -160,7 +172,7 @@ def main(argv=None):
                               f"{r['states_per_s'] / 1e6:9.1f} M/s  x{speedup:5.2f} vs chain"
                               + (f"  {100 * r['bandwidth_fraction']:.1f} % of copy bw"
                                  if "bandwidth_fraction" in r else ""))
-    result = {"device": device, "copy_bandwidth": bw, "jax": jax.__version__, "rows": rows}
+    result = {"device": device, "machine": common.machine(), "copy_bandwidth": bw, "rows": rows}
     if a.out:
         with open(a.out, "w") as f:
             json.dump(result, f, indent=1)

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.run import load_robot, random_states
+from benchmarks.common import load_robot, random_states
 from jaxdyn import dynamics, kernels
 
 

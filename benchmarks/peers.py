@@ -61,6 +61,8 @@ import numpy as np
 
 import jaxdyn
 
+from .common import ROBOTS, erd_path
+
 ROOT = os.path.dirname(os.path.abspath(__file__))
 PEERS = ("frax", "jaxsim")
 #: The largest allowed check error: max |peer - Pinocchio| / max(1, max |Pinocchio|) over
@@ -507,8 +509,6 @@ class PeerBench:
 def prepare(robots, dest):
     """Copy the robots' URDFs into ``dest`` (as ``JAXDYN_ROBOTS_DIR`` expects) with jaxsim's
     cached SDFs beside them."""
-    from .run import ROBOTS, erd_path
-
     os.environ.pop("JAXDYN_ROBOTS_DIR", None)
     for name in robots:
         rel, floating = ROBOTS[name]

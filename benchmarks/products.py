@@ -13,7 +13,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .run import device_name, jaxdyn_kernel, load_robot, random_states, time_jax
+from .common import device_name, load_robot, random_states, time_jax
+from .run import jaxdyn_kernel
 
 KERNELS = ("inverse_dynamics", "mass_matrix", "forward_dynamics")
 

@@ -32,9 +32,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
-import time
 
 import jax
 import jax.numpy as jnp
@@ -43,45 +41,24 @@ import numpy as np
 import jaxdyn
 
 from . import peers
+from .common import (
+    ROBOTS,
+    ROOT,
+    device_name,
+    erd_path,
+    load_robot,
+    machine,
+    machine_line,
+    random_states,
+    time_jax,
+    time_python,
+)
 
-ROOT = os.path.dirname(os.path.abspath(__file__))
 KERNELS = ("inverse_dynamics", "mass_matrix", "forward_dynamics", "bias_forces",
            "d_inverse_dynamics", "d_forward_dynamics", "grad_inverse_dynamics")
 #: Kernels that ``--derivatives-max-batch`` caps.
 DERIVATIVE_KERNELS = ("d_inverse_dynamics", "d_forward_dynamics", "grad_inverse_dynamics")
 PEERS = ("pinocchio", "mjx", *peers.PEERS)
-
-#: name -> (example-robot-data file, floating base). The Panda's fingers (one mimics the
-#: other) are independent joints on every side (nv = 9), as Pinocchio's parser makes them.
-ROBOTS = {
-    "ur5": ("ur_description/urdf/ur5_robot.urdf", False),
-    "panda": ("panda_description/urdf/panda.urdf", False),
-    "solo12": ("solo_description/robots/solo12.urdf", True),
-    "talos": ("talos_data/robots/talos_reduced.urdf", True),
-}
-
-
-# ---- models and states -------------------------------------------------------------------
-
-
-def erd_path(rel: str) -> str:
-    """A file of example-robot-data's robots/ folder (``JAXDYN_ROBOTS_DIR`` overrides where
-    that folder is: the GPU machine gets a copy of the few files needed)."""
-    return jaxdyn.robots.example_robot_data_path(rel)
-
-
-def load_robot(name: str) -> jaxdyn.Model:
-    rel, floating = ROBOTS[name]
-    return jaxdyn.load_urdf(erd_path(rel), floating_base=floating, dtype=np.float64,
-                            ignore_mimic=True)
-
-
-def random_states(model, n: int, seed: int = 0):
-    """(q, qd, qdd, tau), float64 NumPy, (n, nq) and (n, nv)."""
-    keys = jax.random.split(jax.random.PRNGKey(seed), n)
-    q = np.asarray(jax.jit(jax.vmap(lambda k: jaxdyn.random_configuration(model, k)))(keys))
-    rng = np.random.default_rng(seed)
-    return (q, *(rng.standard_normal((n, model.nv)) for _ in range(3)))
 
 
 # ---- jaxdyn ---------------------------------------------------------------------------------
@@ -106,20 +83,6 @@ def jaxdyn_kernel(model, kernel: str):
         return lambda q, qd, qdd, tau: jax.grad(
             lambda q: jnp.sum(jaxdyn.inverse_dynamics(m, q, qd, qdd) ** 2))(q)
     raise ValueError(f"unknown kernel {kernel!r}; kernels: {KERNELS}")
-
-
-def time_jax(fn, args, repeats: int):
-    """(compile seconds, median run seconds) of jit(fn)(*args)."""
-    t0 = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
-    compile_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(*args))
-    runs = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(compiled(*args))
-        runs.append(time.perf_counter() - t0)
-    return compile_s, float(np.median(runs))
 
 
 def bench_jaxdyn(model, kernel, states, dtype, repeats):
@@ -157,6 +120,11 @@ class PinocchioBench:
         self.pool = pin.ModelPool(self.model, threads)
         self.data = self.model.createData()
 
+    def threads_of(self, kernel: str) -> int:
+        """The threads Pinocchio runs ``kernel`` on: ``--threads`` for the InParallel calls,
+        one for the Python loops."""
+        return self.threads if kernel in ("inverse_dynamics", "forward_dynamics") else 1
+
     def run(self, kernel: str):
         pin, m, d = self.pin, self.model, self.data
         q, v, a, tau = self.q, self.v, self.a, self.tau
@@ -179,16 +147,6 @@ class PinocchioBench:
                 per_state(k)
 
         return loop
-
-
-def time_python(fn, repeats: int) -> float:
-    fn()
-    runs = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        runs.append(time.perf_counter() - t0)
-    return float(np.median(runs))
 
 
 # ---- MJX ------------------------------------------------------------------------------------
@@ -238,17 +196,10 @@ def bench_mjx(model, kernel, states, dtype, repeats):
 # ---- the run --------------------------------------------------------------------------------
 
 
-def device_name() -> str:
-    d = jax.devices()[0]
-    if d.platform == "cpu":
-        return f"cpu ({platform.processor() or platform.machine()}, {os.cpu_count()} cores)"
-    return f"{d.platform} ({d.device_kind})"
-
-
 def run(args) -> list[dict]:
     rows = []
     device = device_name()
-    print(f"device: {device}", flush=True)
+    print(f"device: {device}\nmachine: {machine_line()}", flush=True)
 
     def emit(**row):
         row.update(device=device)
@@ -257,7 +208,7 @@ def run(args) -> list[dict]:
         rows.append(row)
         if args.partial:  # so that a run killed at a time limit still leaves its rows
             with open(args.partial, "w") as f:
-                json.dump({"rows": rows, "partial": True}, f)
+                json.dump({"machine": machine(), "rows": rows, "partial": True}, f)
         err = row.get("max_err_vs_pinocchio", row.get("max_err"))
         print(f"{row['library']:9s} {row['robot']:7s} {row['kernel']:21s} {row['dtype']:8s} "
               f"B={row['run_batch']:8d} compile={row.get('compile_s') or 0:6.2f}s "
@@ -313,7 +264,8 @@ def run(args) -> list[dict]:
                 if pin_bench is not None and kernel in PinocchioBench.KERNELS:
                     r = time_python(pin_bench.run(kernel), args.repeats)
                     emit(library="pinocchio", robot=robot, kernel=kernel, dtype="float64",
-                         batch=batch, run_batch=batch, compile_s=None, run_s=r)
+                         batch=batch, run_batch=batch, compile_s=None, run_s=r,
+                         threads=pin_bench.threads_of(kernel))
     return rows
 
 
@@ -367,13 +319,16 @@ def ratios(rows: list[dict]) -> list[dict]:
     return out
 
 
-def markdown(rows: list[dict], batch: int | None = None) -> str:
+def markdown(rows: list[dict], batch: int | None = None,
+             machine_record: dict | None = None) -> str:
     """jaxdyn's rows with each peer's µs per state and jaxdyn's speed-up over it (x). The frax
     and jaxsim columns appear where the rows have them."""
     extra = [p for p in peers.PEERS if any(r["library"] == p for r in rows)]
     note = "".join(f"; {p}: same dtype" for p in extra) + (
         ", values checked before timing (the rows' checked_against)" if extra else "")
-    lines = [f"Device: {rows[0]['device']}. Microseconds per state (median of repeats); "
+    where = (f"Device: {rows[0]['device']}" if machine_record is None
+             else f"Machine: {machine_line(machine_record)}")
+    lines = [f"{where}. Microseconds per state (median of repeats); "
              "x = jaxdyn's speed-up over the peer (Pinocchio: float64, all cores for "
              f"ID/FD; MJX: same dtype, batch capped as noted{note}).", "",
              "| robot | kernel | dtype | batch | jaxdyn µs | compile s | Pinocchio µs | x | "
@@ -476,10 +431,10 @@ def plot(rows: list[dict], path: str):
 DOCS_PAGE = os.path.normpath(os.path.join(ROOT, os.pardir, "docs", "performance.md"))
 
 
-def docs_block(rows: list[dict], batch: int) -> str:
+def docs_block(rows: list[dict], batch: int, machine_record: dict | None = None) -> str:
     """The text of a ``bench:<NAME>`` block: the design goals, then jaxdyn's rows at ``batch``
     with each peer's."""
-    return targets(rows, batch) + "\n\n" + markdown(rows, batch)
+    return targets(rows, batch) + "\n\n" + markdown(rows, batch, machine_record)
 
 
 def update_docs(table: str, marker: str, path: str = DOCS_PAGE):
@@ -547,13 +502,14 @@ def main(argv=None):
     out = args.out or os.path.join(ROOT, "results", f"{kind}.json")
     os.makedirs(os.path.dirname(out), exist_ok=True)
     with open(out, "w") as f:
-        json.dump({"rows": all_rows, "ratios": ratios(rows), "argv": sys.argv[1:]}, f, indent=1)
+        json.dump({"machine": machine(), "rows": all_rows, "ratios": ratios(rows),
+                   "argv": sys.argv[1:]}, f, indent=1)
     plot(rows, os.path.splitext(out)[0] + ".png")
     print(markdown(rows))
     print()
     print(targets(rows, args.docs_batch))
     if args.docs:
-        update_docs(docs_block(rows, args.docs_batch), args.docs)
+        update_docs(docs_block(rows, args.docs_batch, machine()), args.docs)
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ import numpy as np
 import jaxdyn
 from jaxdyn import parallel
 
-from .run import device_name, load_robot, random_states
+from .common import device_name, load_robot, random_states
 
 KERNELS = ("inverse_dynamics", "forward_dynamics", "gradient")
 

@@ -20,7 +20,8 @@ import numpy as np
 import jaxdyn
 from jaxdyn import tree
 
-from .run import device_name, jaxdyn_kernel, load_robot, random_states, time_jax
+from .common import device_name, load_robot, random_states, time_jax
+from .run import jaxdyn_kernel
 
 KERNELS = ("inverse_dynamics", "mass_matrix", "forward_dynamics")
 

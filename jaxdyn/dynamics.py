@@ -249,6 +249,16 @@ def forward_dynamics(model: Model, q, qd, tau, f_ext=None):
     """
     q, qd, tau = check_state(model, q=q, qd=qd, tau=tau)
     f_ext = check_external_forces(model, f_ext)
+    path = compute.kernel_path()
+    if path != "chain" and kernels.supports(model):
+        return kernels.fused.forward_dynamics_one(
+            model, q, qd, tau, f_ext, impl="xla" if path == "fused-xla" else "pallas",
+            interpret=compute.pallas_interpret(), reference=_chain_forward_dynamics)
+    return _chain_forward_dynamics(model, q, qd, tau, f_ext)
+
+
+def _chain_forward_dynamics(model: Model, q, qd, tau, f_ext):
+    """``forward_dynamics`` by the chain ABA (the general one for other joint types)."""
     if model.has_floating_base:  # the free joints' armature velocity term (module notes)
         tau = tau - free_armature_forces(model, qd)
     if kernels.supports(model):

@@ -216,16 +216,17 @@ def test_benchmark_block_is_what_the_writer_writes(tmp_path):
     sys.path.insert(0, ROOT)
     from benchmarks import run
 
-    rows = [r for r in json.load(open(os.path.join(ROOT, "benchmarks", "results",
-                                                   "cpu.json")))["rows"] if "error" not in r]
+    results = json.load(open(os.path.join(ROOT, "benchmarks", "results", "cpu.json")))
+    rows = [r for r in results["rows"] if "error" not in r]
+    record = results.get("machine")
     page = os.path.join(ROOT, "docs", "performance.md")
     text = open(page, encoding="utf-8").read()
     start, end = "<!-- bench:cpu:start -->", "<!-- bench:cpu:end -->"
-    assert _block(text, start, end) == "\n" + run.docs_block(rows, 4096) + "\n"
+    assert _block(text, start, end) == "\n" + run.docs_block(rows, 4096, record) + "\n"
     assert run.DOCS_PAGE == page
     copy = tmp_path / "performance.md"
     copy.write_text(text.replace(_block(text, start, end), "\nold\n"), encoding="utf-8")
-    run.update_docs(run.docs_block(rows, 4096), "cpu", str(copy))
+    run.update_docs(run.docs_block(rows, 4096, record), "cpu", str(copy))
     assert copy.read_text(encoding="utf-8") == text
     parser_help = subprocess.run([sys.executable, "-m", "benchmarks.run", "--help"], cwd=ROOT,
                                  capture_output=True, text=True, timeout=120).stdout

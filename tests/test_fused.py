@@ -30,6 +30,18 @@ MASS_CASES = robots("chain_paths", dtypes="both") + [
     pytest.param("panda", np.float64, id="panda-float64")]
 
 
+#: Forward dynamics, on the trees that take every path of the unrolled ABA (1-dof roots,
+#: branches, a free root's 6x6 solve, two free roots, prismatic joints) and on two arms. The
+#: generated ABA compiles slowly on XLA's CPU (Panda's 17 s at the test flags, 6x its ID's):
+#: XLA duplicates each body's terms into the fusion of every division and sine after it.
+#: The Pallas kernel, interpreted, on one tree in each dtype.
+FD_CASES = [pytest.param(k, d, id=f"{k}-{d.__name__}") for k, d in (
+    ("chain_branchy", np.float64), ("chain_floating", np.float64), ("chain_three", np.float64),
+    ("chain_two_free", np.float64), ("chain_two_free", np.float32), ("planar_2r", np.float32),
+    ("panda", np.float32))]
+FD_PALLAS = {("chain_branchy", np.float64), ("chain_two_free", np.float32)}
+
+
 def _inverse_dynamics(model, q, qd, qdd, f_ext):
     return jax.vmap(lambda *s: jaxdyn.inverse_dynamics(model, *s))(q, qd, qdd, f_ext)
 
@@ -43,7 +55,12 @@ def _bias_and_gravity(model, q, qd):
             jax.vmap(lambda q: jaxdyn.gravity_forces(model, q))(q))
 
 
+def _forward_dynamics(model, q, qd, tau, f_ext):
+    return jax.vmap(lambda *s: jaxdyn.forward_dynamics(model, *s))(q, qd, tau, f_ext)
+
+
 _inverse_dynamics_jit = jax.jit(_inverse_dynamics)
+_forward_dynamics_jit = jax.jit(_forward_dynamics)
 _mass_matrix_jit = jax.jit(_mass_matrix)
 _bias_and_gravity_jit = jax.jit(_bias_and_gravity)
 
@@ -60,6 +77,21 @@ def test_fused_inverse_dynamics_matches_the_chain_kernels(kind, dtype):
         tau = _inverse_dynamics_jit(model.with_compute(kernels=path), q, qd, qdd, f_ext)
         assert tau.dtype == dtype
         assert_close(tau, ref, dtype, what=f"inverse_dynamics ({path}, {kind})")
+
+
+@pytest.mark.parametrize("kind, dtype", FD_CASES)
+def test_fused_forward_dynamics_matches_the_chain_kernels(kind, dtype):
+    """ABA with wrenches and armature (a free root's 6x6 solve and its armature's velocity
+    term included) by the same generated code on XLA, and by the Pallas kernel (interpreted)
+    (``FD_PALLAS``)."""
+    model = get(kind, dtype)
+    q, qd, tau, _ = stacked_states(model, range(3), dtype)
+    f_ext = jnp.asarray(np.random.default_rng(4).normal(size=(3, model.nbodies, 6)), dtype)
+    ref = _forward_dynamics_jit(model.with_compute(kernels="chain"), q, qd, tau, f_ext)
+    for path in ("fused-xla", "fused") if (kind, dtype) in FD_PALLAS else ("fused-xla",):
+        qdd = _forward_dynamics_jit(model.with_compute(kernels=path), q, qd, tau, f_ext)
+        assert qdd.dtype == dtype
+        assert_close(qdd, ref, dtype, what=f"forward_dynamics ({path}, {kind})")
 
 
 @pytest.mark.parametrize("kind, dtype", MASS_CASES)
@@ -131,11 +163,33 @@ def test_derivatives_and_vmap_over_the_model(dtype=np.float64):
         assert_close(a, b, dtype)
 
 
+def test_forward_dynamics_derivatives_and_vmap(dtype=np.float64):
+    """FD's rules: jacfwd in (qd, tau) and a grad through the batched call, on the XLA program
+    of the generated ABA (the rules are ``_one_state``'s, as for ID and M above)."""
+    model = get("planar_2r", dtype)
+    q, qd, tau, _ = stacked_states(model, range(3), dtype)
+
+    @jax.jit
+    def both(m):
+        jac = jax.jacfwd(lambda v, t: jaxdyn.forward_dynamics(m, q[0], v, t),
+                         argnums=(0, 1))(qd[0], tau[0])
+        grad = jax.grad(lambda t: jnp.sum(jax.vmap(
+            lambda *a: jaxdyn.forward_dynamics(m, *a))(q, qd, t) ** 2))(tau)
+        return jac, grad
+
+    want = both(model.with_compute(kernels="chain"))
+    got = both(model.with_compute(kernels="fused-xla"))
+    for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+        assert_close(a, b, dtype)
+
+
 def test_errors():
     model = get("chain_two_free", np.float64)
     q, qd, qdd, _ = stacked_states(model, range(2), np.float64)
     with pytest.raises(ValueError, match=r"qd: expected shape \(B, 20\)"):
         fused.inverse_dynamics(model, q, qd[:, :3], qdd, impl="xla")
+    with pytest.raises(ValueError, match=r"tau: expected shape \(B, 20\)"):
+        fused.forward_dynamics(model, q, qd, qdd[:, :4], impl="xla")
     with pytest.raises(ValueError, match="unknown impl 'cuda'"):
         fused.inverse_dynamics(model, q, qd, qdd, impl="cuda")
     with pytest.raises(ValueError, match=r"f_ext: expected shape \(2, 10, 6\)"):

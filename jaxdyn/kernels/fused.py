@@ -259,6 +259,83 @@ def crba_columns(top: Topology, param, q):
     return [M[i][k] for i in range(top.nv) for k in range(top.nv)]
 
 
+def aba_columns(top: Topology, param, q, qd, tau, f_ext=None):
+    """``qdd = M^-1 (tau + J^T f_ext - h)`` with armature (``dynamics.forward_dynamics``), by the
+    articulated-body algorithm unrolled (``kernels.chain.aba``): pass 1 twists, velocity
+    products ``c`` and bias forces ``pA``; pass 2 (tips to root) articulated inertias; a free
+    root's 6x6 Cholesky solve; pass 3 accelerations.
+
+    Args: as ``rnea_columns``, with ``tau`` the columns of the joint forces.
+    Returns: the list of the nv columns of qdd."""
+    g = tuple(param(top.size - 3 + k) for k in range(3))
+    a0 = ((0.0, 0.0, 0.0), (-g[0], -g[1], -g[2]))
+    armature = lambda i: param(WIDTH * top.nbodies + i)
+    X, v, c, S, IA, pA = {}, {}, {}, {}, {}, {}
+    for b in range(top.nbodies):
+        parent = top.parents[b]
+        if top.joint_types[b] == FREE:
+            X[b] = _free_pose(top, param, q, b)
+            v[b] = _free_motion(top, qd, b)
+        else:
+            X[b] = _joint_pose(top, param, q, b)
+            S[b] = _joint_motion(top, param, b, 1.0)
+            vJ = _joint_motion(top, param, b, qd(top.v_offsets[b]))
+            if parent < 0:  # from rest: v = vJ and c = v x vJ = 0
+                v[b] = vJ
+            else:
+                v[b] = soa.spatial_add(soa.motion_to_child(X[b], v[parent]), vJ)
+                c[b] = soa.cross_motion(v[b], vJ)
+        inertia = (param(WIDTH * b + OFFSET["m"][0]), _field(param, b, "h"), _field(param, b, "I"))
+        IA[b] = soa.articulated(inertia)
+        pA[b] = soa.cross_force(v[b], soa.inertia_times(inertia, v[b]))
+        if f_ext is not None:
+            pA[b] = (soa.sub(pA[b][0], tuple(f_ext(b, k) for k in range(3))),
+                     soa.sub(pA[b][1], tuple(f_ext(b, 3 + k) for k in range(3))))
+    U, Dinv, u = {}, {}, {}
+    for b in reversed(range(top.nbodies)):
+        if top.joint_types[b] == FREE:
+            continue
+        o = top.v_offsets[b]
+        U[b] = soa.articulated_times(IA[b], S[b])
+        Dinv[b] = 1.0 / (soa.spatial_dot(S[b], U[b]) + armature(o))
+        u[b] = tau(o) - soa.spatial_dot(S[b], pA[b])
+        parent = top.parents[b]
+        if parent < 0:
+            continue
+        Ia = soa.articulated_minus_outer(IA[b], U[b], Dinv[b])
+        pa = soa.spatial_add(pA[b], (soa.scale(Dinv[b] * u[b], U[b][0]),
+                                     soa.scale(Dinv[b] * u[b], U[b][1])))
+        if b in c:
+            pa = soa.spatial_add(pa, soa.articulated_times(Ia, c[b]))
+        IA[parent] = soa.tree_add(IA[parent], soa.articulated_to_parent(X[b], Ia))
+        pA[parent] = soa.spatial_add(pA[parent], soa.force_to_parent(X[b], pa))
+    qdd, a = [None] * top.nv, {}
+    for b in range(top.nbodies):
+        o, parent = top.v_offsets[b], top.parents[b]
+        if top.joint_types[b] == FREE:
+            # (IA + armature) qdd = tau - pA - IA a', a' = X a0 the acceleration with the joint
+            # locked (v x vJ = v x v = 0); the armature's velocity term on the linear dofs.
+            a_locked = soa.motion_to_child(X[b], a0)
+            w, lin = v[b]
+            spin = soa.cross(w, lin)
+            IA_a = soa.articulated_times(IA[b], a_locked)
+            rhs = [tau(o + k) - f - h - (armature(o + k) * spin[k - 3] if k >= 3 else 0.0)
+                   for k, (f, h) in enumerate(zip(pA[b][0] + pA[b][1], IA_a[0] + IA_a[1]))]
+            D = soa.articulated_rows(IA[b])
+            for i in range(6):
+                D[i][i] = D[i][i] + armature(o + i)
+            qf = soa.cholesky_solve(D, rhs)
+            qdd[o:o + 6] = qf
+            a[b] = soa.spatial_add(a_locked, (tuple(qf[:3]), tuple(qf[3:])))
+            continue
+        a_b = soa.motion_to_child(X[b], a0 if parent < 0 else a[parent])
+        if b in c:
+            a_b = soa.spatial_add(a_b, c[b])
+        qdd[o] = Dinv[b] * (u[b] - soa.spatial_dot(U[b], a_b))
+        a[b] = soa.spatial_add(a_b, (soa.scale(qdd[o], S[b][0]), soa.scale(qdd[o], S[b][1])))
+    return qdd
+
+
 # ---- the two programs ---------------------------------------------------------------------
 
 
@@ -298,9 +375,16 @@ def _pallas(generate, params, inputs: dict, width: int, block: int, interpret: b
             return load
 
         cols = {k: column(r) for k, r in zip(names, refs[:-1])}
-        outs = generate(functools.cache(lambda k: p_ref[k]), cols)
+        outs = [jnp.broadcast_to(jnp.asarray(x, dtype), (block,))
+                for x in generate(functools.cache(lambda k: p_ref[k]), cols)]
+        if interpret:
+            # One store of all the columns: on XLA a store per column becomes a fusion per
+            # column that recomputes the whole tree (XLA duplicates elementwise producers into
+            # each consumer; Panda's ABA: 11x the multiplications, 9 s to compile instead of 1).
+            plt.store(out_ref.at[rows, pl.ds(jnp.int32(0), width)], jnp.stack(outs, axis=-1),
+                      mask=valid[:, None])
+            return
         for i, x in enumerate(outs):
-            x = jnp.broadcast_to(jnp.asarray(x, dtype), (block,))
             plt.store(out_ref.at[rows, jnp.int32(i)], x, mask=valid)
 
     call = pl.pallas_call(
@@ -319,7 +403,8 @@ def _states(top: Topology, **arrays) -> dict:
     if not jnp.issubdtype(dtype, jnp.floating):
         dtype = jnp.result_type(float)
     batch = given["q"].shape[0] if given["q"].ndim == 2 else "?"
-    width = {"q": (top.nq,), "qd": (top.nv,), "qdd": (top.nv,), "f_ext": (top.nbodies, 6)}
+    width = {"q": (top.nq,), "qd": (top.nv,), "qdd": (top.nv,), "tau": (top.nv,),
+             "f_ext": (top.nbodies, 6)}
     out = {}
     for name, x in given.items():
         if x.shape != (batch, *width[name]):
@@ -369,8 +454,26 @@ def mass_matrix(model: Model, q, *, impl: str = "pallas", block: int = 128,
     return out.reshape(out.shape[0], top.nv, top.nv)
 
 
+def forward_dynamics(model: Model, q, qd, tau, f_ext=None, *, impl: str = "pallas",
+                     block: int = 128, interpret: bool = False):
+    """Batched ``dynamics.forward_dynamics`` (Pinocchio's ``aba``): (B, nq), (B, nv), (B, nv)
+    [, (B, nbodies, 6)] -> qdd (B, nv), armature included."""
+    top = Topology.of(model)
+    inputs = _states(top, q=q, qd=qd, tau=tau, f_ext=f_ext)
+
+    def generate(param, cols):
+        fe = None
+        if "f_ext" in cols:
+            fe = lambda b, k: cols["f_ext"](6 * b + k)
+        return aba_columns(top, param, cols["q"], cols["qd"], cols["tau"], fe)
+
+    return _run(generate, model, inputs, top.nv, impl, block, interpret,
+                f"jaxdyn_aba_{top.nbodies}b")
+
+
 #: The batched kernels by name: ``(model, *states, impl=, interpret=)``.
-BATCHED = {"inverse_dynamics": inverse_dynamics, "mass_matrix": mass_matrix}
+BATCHED = {"inverse_dynamics": inverse_dynamics, "mass_matrix": mass_matrix,
+           "forward_dynamics": forward_dynamics}
 
 
 # ---- one state, as the public functions take it ----------------------------------------------
@@ -449,3 +552,10 @@ def mass_matrix_one(model: Model, q, *, reference, impl: str = "pallas",
     """``dynamics.mass_matrix`` of ONE configuration (nq,) by the fused kernel (as
     ``inverse_dynamics_one``); ``reference(model, q)`` gives its derivatives."""
     return _one_state("mass_matrix", impl, interpret, reference)(model, q)
+
+
+def forward_dynamics_one(model: Model, q, qd, tau, f_ext=None, *, reference,
+                         impl: str = "pallas", interpret: bool = False):
+    """``dynamics.forward_dynamics`` of ONE state by the fused kernel (as
+    ``inverse_dynamics_one``); ``reference(model, q, qd, tau, f_ext)`` gives its derivatives."""
+    return _one_state("forward_dynamics", impl, interpret, reference)(model, q, qd, tau, f_ext)
