@@ -1,0 +1,51 @@
+"""The benchmark scripts' shared parts (benchmarks/common.py): the machine record every results
+file carries, and the imports (run.py and peers.py share common.py, not each other)."""
+
+import ast
+import os
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+from benchmarks import common, run  # noqa: E402
+
+
+def _imports(name: str) -> set[str]:
+    """The benchmarks modules that benchmarks/<name>.py imports (relative or absolute)."""
+    tree = ast.parse(open(os.path.join(ROOT, "benchmarks", f"{name}.py"), encoding="utf-8").read())
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            module = node.module or ""
+            if node.level or module.startswith("benchmarks"):
+                base = module.removeprefix("benchmarks").lstrip(".")
+                out |= {base} if base else {a.name for a in node.names}
+        elif isinstance(node, ast.Import):
+            out |= {a.name.removeprefix("benchmarks.") for a in node.names
+                    if a.name.startswith("benchmarks.")}
+    return out
+
+
+def test_no_import_circle():
+    assert "run" in _imports("fused") and "common" in _imports("run")
+    assert _imports("peers") <= {"common"}, _imports("peers")
+    assert _imports("common") == set(), _imports("common")
+
+
+def test_machine_record():
+    """CPU model, cores, SIMD flags, JAX's devices, versions and XLA_FLAGS, in the JSON and
+    in the table's first line."""
+    m = common.machine()
+    for key in ("cpu", "cores", "usable_cores", "simd", "python", "jax_backend", "jax_devices",
+                "versions", "XLA_FLAGS"):
+        assert key in m, key
+    assert m["cores"] >= m["usable_cores"] >= 1 and isinstance(m["simd"], list)
+    assert m["versions"]["jax"] and m["versions"]["numpy"]
+    assert set(m["versions"]) == set(common.LIBRARIES)
+    line = common.machine_line(m)
+    assert m["cpu"] in line and f"jax {m['versions']['jax']}" in line and "XLA_FLAGS=" in line
+    row = dict(library="jaxdyn", robot="panda", kernel="inverse_dynamics", dtype="float32",
+               batch=4, run_batch=4, compile_s=1.0, run_s=1e-6, device="cpu", per_state_us=0.25)
+    assert run.markdown([row], machine_record=m).startswith(f"Machine: {line}.")
+    assert run.markdown([row]).startswith("Device: cpu.")
