@@ -46,6 +46,18 @@ def cross(a, b):
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
+def computed_once(tree, one):
+    """``tree``'s arrays divided by ``one``, a runtime array equal to 1 (exact: ``x / 1 == x``).
+
+    XLA duplicates cheap elementwise producers into every fusion that consumes them; on the
+    CPU each output scalar of a scan step becomes its own loop fusion, so a product shared by
+    21 outputs is computed 21 times. A division counts as expensive, so XLA computes it once
+    and its consumers read the result: the ABA's backward step (``kernels.chain.aba``) runs
+    1.1-1.2x faster for Talos (docs/notes/cpu-speed.md). ``one`` must not be a constant, or
+    XLA folds the division away."""
+    return tuple(computed_once(x, one) for x in tree) if isinstance(tree, tuple) else tree / one
+
+
 def tree_add(a, b):
     """Elementwise sum of two equal nested tuples."""
     if isinstance(a, tuple):
@@ -246,16 +258,19 @@ def _cross_columns(p, M):
     return tuple(cols[j][i] for i in range(3) for j in range(3))
 
 
-def articulated_to_parent(X, IA):
+def articulated_to_parent(X, IA, one=None):
     """``X^T IA X``: a symmetric spatial inertia from the child's frame to the parent's.
 
     Rotate the blocks (``R A R^T`` ...), then shift by ``P = [p]x``:
     ``A + P B^T + B P^T - P C P``, ``B + P C``, ``C`` (the products with ``P`` as cross
-    products: no multiplications by its zeros).
+    products: no multiplications by its zeros). Given ``one`` (``computed_once``), the
+    rotated blocks are computed once for all 21 outputs.
     """
     R, p = X
     A, B, C = IA
     A, B, C = rotate_sym(R, A), mmt(mm(R, B), R), rotate_sym(R, C)
+    if one is not None:
+        A, B, C = computed_once((A, B, C), one)
     PC = _cross_columns(p, sym_full(C))
     PBt = _cross_columns(p, transpose(B))
     # P C P = -(P (P C)^T)^T, and P C P is symmetric: -P (P C)^T.

@@ -328,12 +328,15 @@ def aba(model: Model, q, qd, tau, f_ext=None):
     def articulate(x, total):
         X, S, c, tau_i, pivot = x
         IA, pA = total
-        U = (soa.articulated_times(IA, S))
+        # U, Ia and the rotated blocks of Ia each feed many of the step's 27 outputs: computed
+        # once (soa.computed_once; `one` from the armature, an input XLA cannot fold).
+        one = pivot * 0.0 + 1.0
+        U = soa.computed_once(soa.articulated_times(IA, S), one)
         Dinv, u = ((1.0 / (soa.spatial_dot(S, U) + pivot), tau_i - soa.spatial_dot(S, pA)))
-        Ia = (soa.articulated_minus_outer(IA, U, Dinv))
+        Ia = soa.computed_once(soa.articulated_minus_outer(IA, U, Dinv), one)
         pa = soa.spatial_add(soa.spatial_add(pA, soa.articulated_times(Ia, c)),
                              (soa.scale(Dinv * u, U[0]), soa.scale(Dinv * u, U[1])))
-        up = soa.articulated_to_parent(X, Ia), soa.force_to_parent(X, pa)
+        up = soa.articulated_to_parent(X, Ia, one), soa.force_to_parent(X, pa)
         return up, (U, Dinv, u)
 
     def accelerate(x, a_p):
