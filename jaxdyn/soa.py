@@ -52,9 +52,10 @@ def computed_once(tree, one):
     XLA duplicates cheap elementwise producers into every fusion that consumes them; on the
     CPU each output scalar of a scan step becomes its own loop fusion, so a product shared by
     21 outputs is computed 21 times. A division counts as expensive, so XLA computes it once
-    and its consumers read the result: the ABA's backward step (``kernels.chain.aba``) runs
-    1.1-1.2x faster for Talos (docs/notes/cpu-speed.md). ``one`` must not be a constant, or
-    XLA folds the division away."""
+    and its consumers read the result: with it in its three passes the chain ABA
+    (``kernels.chain.aba``) runs 1.2-1.3x faster for Talos on the CPU
+    (docs/notes/cpu-speed.md). ``one`` must not be a constant, or XLA folds the division
+    away."""
     return tuple(computed_once(x, one) for x in tree) if isinstance(tree, tuple) else tree / one
 
 

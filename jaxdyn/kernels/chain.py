@@ -305,7 +305,9 @@ def aba(model: Model, q, qd, tau, f_ext=None):
         inputs["f_ext"] = _external(f_ext, dtype, p)
 
     def bias_force(I, v, f_ext_i):
-        pA = soa.cross_force(v, soa.inertia_times(I, v))
+        # I v feeds all 6 entries of v x* I v: computed once (soa.computed_once; `one` from
+        # the mass, an input).
+        pA = soa.cross_force(v, soa.computed_once(soa.inertia_times(I, v), I[0] * 0.0 + 1.0))
         if f_ext_i is not None:
             pA = (soa.sub(pA[0], f_ext_i[0]), soa.sub(pA[1], f_ext_i[1]))
         return pA
@@ -341,7 +343,8 @@ def aba(model: Model, q, qd, tau, f_ext=None):
 
     def accelerate(x, a_p):
         X, S, c, U, Dinv, u = x
-        a = (soa.spatial_add(soa.motion_to_child(X, a_p), c))
+        a = soa.computed_once(soa.spatial_add(soa.motion_to_child(X, a_p), c),
+                              Dinv * 0.0 + 1.0)  # read by qdd and by the 6 outputs
         qdd = Dinv * (u - soa.spatial_dot(U, a))
         return soa.spatial_add(a, (soa.scale(qdd, S[0]), soa.scale(qdd, S[1]))), qdd
 
