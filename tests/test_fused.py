@@ -32,9 +32,8 @@ MASS_CASES = robots("chain_paths", dtypes="both") + [
 
 #: Forward dynamics, on the trees that take every path of the unrolled ABA (1-dof roots,
 #: branches, a free root's 6x6 solve, two free roots, prismatic joints) and on two arms. The
-#: generated ABA compiles slowly on XLA's CPU (Panda's 17 s at the test flags, 6x its ID's):
-#: XLA duplicates each body's terms into the fusion of every division and sine after it.
-#: The Pallas kernel, interpreted, on one tree in each dtype.
+#: generated ABA compiles more slowly than the RNEA on XLA's CPU (panda_urdf: 4.5 s at the
+#: test flags, 2.5x its ID's). The Pallas kernel, interpreted, on one tree in each dtype.
 FD_CASES = [pytest.param(k, d, id=f"{k}-{d.__name__}") for k, d in (
     ("chain_branchy", np.float64), ("chain_floating", np.float64), ("chain_three", np.float64),
     ("chain_two_free", np.float64), ("chain_two_free", np.float32), ("planar_2r", np.float32),

@@ -259,13 +259,16 @@ def crba_columns(top: Topology, param, q):
     return [M[i][k] for i in range(top.nv) for k in range(top.nv)]
 
 
-def aba_columns(top: Topology, param, q, qd, tau, f_ext=None):
+def aba_columns(top: Topology, param, q, qd, tau, f_ext=None, once=lambda t: t):
     """``qdd = M^-1 (tau + J^T f_ext - h)`` with armature (``dynamics.forward_dynamics``), by the
     articulated-body algorithm unrolled (``kernels.chain.aba``): pass 1 twists, velocity
     products ``c`` and bias forces ``pA``; pass 2 (tips to root) articulated inertias; a free
     root's 6x6 Cholesky solve; pass 3 accelerations.
 
-    Args: as ``rnea_columns``, with ``tau`` the columns of the joint forces.
+    Args: as ``rnea_columns``, with ``tau`` the columns of the joint forces; ``once``: a
+        function of a tuple tree that the values every later body reads pass through
+        (``soa.computed_once`` on XLA, where it keeps XLA from copying each body's terms
+        into every later fusion; the identity in the GPU kernel).
     Returns: the list of the nv columns of qdd."""
     g = tuple(param(top.size - 3 + k) for k in range(3))
     a0 = ((0.0, 0.0, 0.0), (-g[0], -g[1], -g[2]))
@@ -285,6 +288,7 @@ def aba_columns(top: Topology, param, q, qd, tau, f_ext=None):
             else:
                 v[b] = soa.spatial_add(soa.motion_to_child(X[b], v[parent]), vJ)
                 c[b] = soa.cross_motion(v[b], vJ)
+        X[b], v[b] = once((X[b], v[b]))
         inertia = (param(WIDTH * b + OFFSET["m"][0]), _field(param, b, "h"), _field(param, b, "I"))
         IA[b] = soa.articulated(inertia)
         pA[b] = soa.cross_force(v[b], soa.inertia_times(inertia, v[b]))
@@ -299,6 +303,7 @@ def aba_columns(top: Topology, param, q, qd, tau, f_ext=None):
         U[b] = soa.articulated_times(IA[b], S[b])
         Dinv[b] = 1.0 / (soa.spatial_dot(S[b], U[b]) + armature(o))
         u[b] = tau(o) - soa.spatial_dot(S[b], pA[b])
+        U[b], Dinv[b], u[b] = once((U[b], Dinv[b], u[b]))
         parent = top.parents[b]
         if parent < 0:
             continue
@@ -309,6 +314,7 @@ def aba_columns(top: Topology, param, q, qd, tau, f_ext=None):
             pa = soa.spatial_add(pa, soa.articulated_times(Ia, c[b]))
         IA[parent] = soa.tree_add(IA[parent], soa.articulated_to_parent(X[b], Ia))
         pA[parent] = soa.spatial_add(pA[parent], soa.force_to_parent(X[b], pa))
+        IA[parent], pA[parent] = once((IA[parent], pA[parent]))
     qdd, a = [None] * top.nv, {}
     for b in range(top.nbodies):
         o, parent = top.v_offsets[b], top.parents[b]
@@ -332,7 +338,8 @@ def aba_columns(top: Topology, param, q, qd, tau, f_ext=None):
         if b in c:
             a_b = soa.spatial_add(a_b, c[b])
         qdd[o] = Dinv[b] * (u[b] - soa.spatial_dot(U[b], a_b))
-        a[b] = soa.spatial_add(a_b, (soa.scale(qdd[o], S[b][0]), soa.scale(qdd[o], S[b][1])))
+        a[b] = once(soa.spatial_add(a_b, (soa.scale(qdd[o], S[b][0]),
+                                          soa.scale(qdd[o], S[b][1]))))
     return qdd
 
 
@@ -460,12 +467,15 @@ def forward_dynamics(model: Model, q, qd, tau, f_ext=None, *, impl: str = "palla
     [, (B, nbodies, 6)] -> qdd (B, nv), armature included."""
     top = Topology.of(model)
     inputs = _states(top, q=q, qd=qd, tau=tau, f_ext=f_ext)
+    on_xla = impl == "xla" or interpret
 
     def generate(param, cols):
         fe = None
         if "f_ext" in cols:
             fe = lambda b, k: cols["f_ext"](6 * b + k)
-        return aba_columns(top, param, cols["q"], cols["qd"], cols["tau"], fe)
+        one = param(top.size - 1) * 0.0 + 1.0  # gravity's z: an input, not a constant
+        once = (lambda t: soa.computed_once(t, one)) if on_xla else (lambda t: t)
+        return aba_columns(top, param, cols["q"], cols["qd"], cols["tau"], fe, once)
 
     return _run(generate, model, inputs, top.nv, impl, block, interpret,
                 f"jaxdyn_aba_{top.nbodies}b")
