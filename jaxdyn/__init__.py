@@ -19,6 +19,7 @@ from .centroidal import (
     total_mass,
 )
 from .checks import checked
+from .parallel import use_cpu_cores
 from .coriolis import coriolis_matrix
 from .coriolis import mass_matrix_time_derivative
 from .derivatives import forward_dynamics_derivatives
@@ -137,6 +138,7 @@ __all__ = [
     "neutral_configuration",
     "coupling",
     "parallel",
+    "use_cpu_cores",
     "parameter_vector",
     "point_jacobian",
     "potential_energy",

@@ -26,10 +26,9 @@ import functools
 
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 import numpy as np
 
-from . import compute, dynamics, jacobians, joints
+from . import compute, dynamics, jacobians, joints, linalg
 from .model import CONTINUOUS, PRISMATIC, REVOLUTE, Model, ModelError
 
 _ONE_DOF = (REVOLUTE, CONTINUOUS, PRISMATIC)
@@ -233,7 +232,7 @@ def forward_dynamics(cm: Coupled, q, qd, tau, f_ext=None):
     """``qdd`` (cm.nv,) = ``M^-1 (tau - h)`` by a Cholesky solve of the coupled ``M``."""
     _check(cm, q=q, qd=qd, tau=tau)
     M = mass_matrix(cm, q)
-    return jsl.cho_solve(jsl.cho_factor(M), tau - bias_forces(cm, q, qd, f_ext))
+    return linalg.spd_solve(M, tau - bias_forces(cm, q, qd, f_ext))
 
 
 @functools.partial(jax.jit, static_argnames=("target", "reference"))

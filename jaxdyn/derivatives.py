@@ -23,9 +23,8 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 
-from . import compute, kernels
+from . import compute, kernels, linalg, parallel
 from .checks import check_external_forces, check_state
 from .dynamics import forward_dynamics, free_armature_forces, mass_matrix, rigid_body_forces
 from .joints import integrate_configuration
@@ -53,6 +52,7 @@ def _rnea_partials_autodiff(model: Model, q, qd, qdd, f_ext):
 
 
 @jax.jit
+@parallel.spread_batch
 @compute.scoped
 def inverse_dynamics_derivatives(model: Model, q, qd, qdd, f_ext=None):
     """Partial derivatives of ``tau = inverse_dynamics(model, q, qd, qdd, f_ext)``.
@@ -69,6 +69,7 @@ def inverse_dynamics_derivatives(model: Model, q, qd, qdd, f_ext=None):
 
 
 @jax.jit
+@parallel.spread_batch
 @compute.scoped
 def forward_dynamics_derivatives(model: Model, q, qd, tau, f_ext=None):
     """Partial derivatives of ``qdd = forward_dynamics(model, q, qd, tau, f_ext)``.
@@ -81,9 +82,9 @@ def forward_dynamics_derivatives(model: Model, q, qd, tau, f_ext=None):
     f_ext = check_external_forces(model, f_ext)
     qdd = forward_dynamics(model, q, qd, tau, f_ext)
     dtau_dq, dtau_dqd, M = _rnea_partials(model, q, qd, qdd, f_ext)
-    # One solve for all three right-hand sides. (Three separate cho_solve calls deadlocked
-    # XLA's CPU runtime under vmap at B = 4096 for Solo12: jax 0.10.2, docs/design.md.)
+    # One solve for all three right-hand sides (jaxdyn.linalg: no LAPACK call, which can
+    # deadlock XLA's CPU thread pool; three separate LAPACK solves did, docs/design.md).
     nv = model.nv
     rhs = jnp.concatenate([-dtau_dq, -dtau_dqd, jnp.eye(nv, dtype=qdd.dtype)], axis=1)
-    out = jsl.cho_solve(jsl.cho_factor(M), rhs)
+    out = linalg.spd_solve(M, rhs)
     return out[:, :nv], out[:, nv:2 * nv], out[:, 2 * nv:]

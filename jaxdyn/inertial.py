@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import compute
+from . import compute, linalg
 from .model import Model
 
 PARAMETER_NAMES = ("m", "mcx", "mcy", "mcz", "Ixx", "Iyy", "Izz", "Ixy", "Ixz", "Iyz")
@@ -118,7 +118,7 @@ def to_log_cholesky(pi):
         return jax.vmap(to_log_cholesky)(pi)
     J = pseudo_inertia(pi)
     P = jnp.eye(4, dtype=J.dtype)[::-1]  # J = U U^T, U upper, from the Cholesky of P J P
-    U = P @ jnp.linalg.cholesky(P @ J @ P) @ P
+    U = P @ linalg.cholesky(P @ J @ P) @ P
     e_alpha = U[3, 3]
     V = U / e_alpha
     return jnp.stack([jnp.log(e_alpha), jnp.log(V[0, 0]), jnp.log(V[1, 1]), jnp.log(V[2, 2]),

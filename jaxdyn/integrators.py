@@ -44,9 +44,8 @@ import functools
 
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 
-from . import compute, spatial
+from . import compute, linalg, spatial
 from .checks import check_state, check_vector
 from .dynamics import forward_dynamics, inverse_dynamics, mass_matrix
 from .joint_types import joint_type
@@ -113,8 +112,7 @@ def _semi_implicit_euler(model, q, qd, tau, dt, f_ext, implicit_damping=True):
                                                      _qdd(model, q, qd, tau, f_ext)))
     if implicit_damping:  # (M + dt D) a_implicit = M a_explicit (MuJoCo's Euler)
         M = mass_matrix(model, q)
-        a = jsl.cho_solve(jsl.cho_factor(M + dt * jnp.diag(model.damping.astype(M.dtype))),
-                          M @ a)
+        a = linalg.spd_solve(M + dt * jnp.diag(model.damping.astype(M.dtype)), M @ a)
     w = _world_velocity(model, q, qd) + dt * _world_velocity(model, q, a)
     q_next = integrate_configuration(model, q, _body_velocity(model, q, w), dt)
     return q_next, _body_velocity(model, q_next, w)

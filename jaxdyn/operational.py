@@ -8,9 +8,8 @@ import functools
 
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 
-from . import compute
+from . import compute, linalg
 from .dynamics import mass_matrix
 from .jacobians import frame_jacobian
 from .model import Model
@@ -36,10 +35,10 @@ def end_effector_mass_matrix(model: Model, q, target: str, offset=None,
     if rows is not None:
         J = J[jnp.asarray(rows)]
     M = mass_matrix(model, q)
-    Minv_Jt = jsl.cho_solve(jsl.cho_factor(M), J.T)
+    Minv_Jt = linalg.spd_solve(M, J.T)
     inv = J @ Minv_Jt
     inv = inv + damping**2 * jnp.eye(inv.shape[0], dtype=inv.dtype)
-    return jsl.cho_solve(jsl.cho_factor(inv), jnp.eye(inv.shape[0], dtype=inv.dtype))
+    return linalg.spd_solve(inv, jnp.eye(inv.shape[0], dtype=inv.dtype))
 
 
 def mass_ellipsoid(M):

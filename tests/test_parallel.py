@@ -71,3 +71,55 @@ def test_single_device_mesh_and_errors():
         parallel.shard_batch(jaxdyn.mass_matrix, in_axes=(None, 0))(Q)
     with pytest.raises(ValueError, match="leading batch axis"):
         parallel.shard(jnp.float64(1.0))
+
+
+@functools.cache
+def _spread(n: int) -> dict:
+    """``tests/spread_run.py`` with ``use_cpu_cores(n)``: name -> result."""
+    import tempfile
+    path = os.path.join(tempfile.mkdtemp(), f"spread_{n}.npz")
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, os.path.join(HERE, "spread_run.py"), str(n), path],
+                         env=env, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    with np.load(path) as f:
+        return dict(f)
+
+
+#: Measured (2 devices against 1, this 2-core Xeon): ID, h and the batch of models bitwise
+#: equal; FD and M differ in 0.2-7 % of their entries at the last bit (the partitioned
+#: program is compiled apart: XLA contracts other products into FMAs), at most 4e-16
+#: (float64) and 1.5e-7 (float32) of the largest entry; the solves (dFD, Cholesky FD) take
+#: jaxdyn.linalg on two devices and LAPACK on one: at most 3.5e-15.
+BITWISE = ("inverse_dynamics/float64", "bias_forces/float64", "batch_of_models")
+
+
+@pytest.mark.xdist_group("spread")
+def test_use_cpu_cores_spreads_batches():
+    """``use_cpu_cores(2)``: a user's ``jit(vmap(kernel))`` runs on both devices, with the
+    one-device results (ID, FD, M, h, dFD, a gradient through FD, the Cholesky FD, a batch of
+    models; float64 and float32; an odd batch, padded); a batch below the threshold stays on
+    one device. And no hang (a LAPACK solve on both devices deadlocks here)."""
+    one, two = _spread(1), _spread(2)
+    names = [k for k in one if not k.endswith("devices")]
+    assert len(names) == 11
+    for name in names:
+        assert int(one[f"{name}/devices"]) == 1, name
+        assert int(two[f"{name}/devices"]) == 2, name
+        if name in BITWISE:
+            np.testing.assert_array_equal(two[name], one[name], err_msg=name)
+        else:
+            rel = 1e-14 if "float32" not in name else 3e-7
+            scale = np.max(np.abs(one[name]))
+            np.testing.assert_allclose(two[name], one[name], rtol=0, atol=rel * scale,
+                                       err_msg=name)
+    assert int(two["small_batch/devices"]) == 1
+
+
+def test_use_cpu_cores_after_start_is_a_clear_error():
+    jnp.ones(1).block_until_ready()  # JAX has started (one CPU device in the test process)
+    assert jaxdyn.use_cpu_cores(len(jax.devices("cpu"))) == len(jax.devices("cpu"))
+    with pytest.raises(RuntimeError, match="already started with 1 CPU device"):
+        jaxdyn.use_cpu_cores(len(jax.devices("cpu")) + 1)
+    with pytest.raises(ValueError, match="n >= 1"):
+        jaxdyn.use_cpu_cores(0)

@@ -29,11 +29,10 @@ import functools
 
 import jax
 import jax.numpy as jnp
-import numpy as np
-from jax.custom_derivatives import SymbolicZero
 
 from .. import soa
 from ..model import FREE, PRISMATIC, Model
+from ..parallel import dense_tangent
 from . import chain
 
 IMPLS = ("pallas", "xla")
@@ -489,15 +488,6 @@ BATCHED = {"inverse_dynamics": inverse_dynamics, "mass_matrix": mass_matrix,
 # ---- one state, as the public functions take it ----------------------------------------------
 
 
-def _instantiate(primal, tangent):
-    """A dense tangent for ``jax.jvp`` in place of a symbolic zero."""
-    if not isinstance(tangent, SymbolicZero):
-        return tangent
-    if jnp.issubdtype(jnp.result_type(primal), jnp.inexact):
-        return jnp.zeros_like(primal)
-    return np.zeros(np.shape(primal), jax.dtypes.float0)
-
-
 def _batched(name: str, impl: str, interpret: bool, model, *states):
     return BATCHED[name](model, *states, impl=impl, interpret=interpret)
 
@@ -541,7 +531,7 @@ def _one_state(name: str, impl: str, interpret: bool, reference):
 
     @functools.partial(differentiable.defjvp, symbolic_zeros=True)
     def differentiable_jvp(primals, tangents):
-        dense = jax.tree_util.tree_map(_instantiate, primals, tangents,
+        dense = jax.tree_util.tree_map(dense_tangent, primals, tangents,
                                        is_leaf=lambda t: t is None)
         return one(*primals), jax.jvp(reference, primals, dense)[1]
 

@@ -1,0 +1,74 @@
+"""Small dense symmetric positive-definite solves: Cholesky factor and solve in plain JAX, and
+``spd_solve``, which picks them or LAPACK.
+
+``jax.scipy.linalg.cho_factor``/``cho_solve`` lower to LAPACK custom calls on the CPU
+(``lapack_spotrf_ffi``, ``lapack_strsm_ffi``), whose batched form splits the batch over
+XLA's intra-op thread pool and blocks until it is done (``jax::ParallelBatchMap``, jaxlib
+0.10.2). When every CPU device runs such a call at once (a batch spread over the cores:
+``jaxdyn.parallel.use_cpu_cores``), every pool thread waits and the process hangs
+(reproduced on a 2-core machine with two devices: docs/notes/cpu-speed.md). ``cholesky`` and
+``cho_solve`` write the same algorithms as elementwise loops over the matrix's columns, so
+XLA compiles them like the rest of a kernel, on any backend and any number of devices. On one
+device LAPACK is faster (this 2-core Xeon, float32, B = 4096, 3n right-hand sides: n = 7
+1.5 against 3.1 µs per solve, n = 38 53 against 78 µs), so ``spd_solve`` takes LAPACK
+unless the batch may be spread over several CPU devices (``jaxdyn.parallel.spread_devices``).
+
+All take one matrix (batch with ``jax.vmap``); a matrix that is not positive definite gives
+NaN, as LAPACK's factor does in JAX.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+
+from . import parallel
+
+
+def cholesky(A):
+    """Lower-triangular ``L`` with ``L L^T = A``: A (n, n) symmetric positive definite (only
+    its lower triangle is read). Cholesky-Crout, one column per loop step."""
+    n = A.shape[-1]
+    rows = jnp.arange(n)
+
+    def column(k, L):
+        # Columns < k of L are final, the others still zero, so row k of L holds exactly the
+        # l_kj (j < k) the new column needs.
+        l_k = L[k]
+        d = jnp.sqrt(A[k, k] - jnp.sum(l_k * l_k))
+        c = (A[:, k] - jnp.sum(L * l_k, axis=-1)) / d
+        return L.at[:, k].set(jnp.where(rows > k, c, jnp.where(rows == k, d, 0.0)))
+
+    return jax.lax.fori_loop(0, n, column, jnp.zeros_like(A))
+
+
+def cho_solve(L, b):
+    """``x`` with ``L L^T x = b``: L (n, n) from ``cholesky``, b (n,) or (n, m)."""
+    vector = b.ndim == 1
+    B = b[:, None] if vector else b
+    n = L.shape[-1]
+    dtype = jnp.result_type(L, B)
+    L, B = L.astype(dtype), B.astype(dtype)
+
+    def forward(k, y):  # L y = b; y's rows >= k are still zero
+        return y.at[k].set((B[k] - jnp.sum(L[k][:, None] * y, axis=0)) / L[k, k])
+
+    def backward(i, x):  # L^T x = y; x's rows <= k are still zero
+        k = n - 1 - i
+        return x.at[k].set((y[k] - jnp.sum(L[:, k][:, None] * x, axis=0)) / L[k, k])
+
+    if B.shape[1] > n:  # more right-hand sides than rows: A^-1 once, then one product
+        return cho_solve(L, jnp.eye(n, dtype=dtype)) @ B
+    y = jax.lax.fori_loop(0, n, forward, jnp.zeros_like(B))
+    x = jax.lax.fori_loop(0, n, backward, jnp.zeros_like(B))
+    return x[:, 0] if vector else x
+
+
+def spd_solve(A, b):
+    """``A^-1 b`` for A (n, n) symmetric positive definite, b (n,) or (n, m): by LAPACK
+    (``jax.scipy.linalg.cho_solve``), or by ``cholesky``/``cho_solve`` where the computation
+    may run on several CPU devices at once (module notes)."""
+    if parallel.spread_devices() is None:
+        return jsl.cho_solve(jsl.cho_factor(A), b)
+    return cho_solve(cholesky(A), b)
