@@ -475,6 +475,9 @@ def main(argv=None):
                    help=f"comma list of {list(PEERS)} ('' for none)")
     p.add_argument("--peer-batches", default="4096", type=batch_list,
                    help="batches at which frax and jaxsim run ('all': every batch)")
+    p.add_argument("--cores", default=None, type=int,
+                   help="CPU devices for jaxdyn (jaxdyn.use_cpu_cores; default: one per usable "
+                        "core; 1: one device)")
     p.add_argument("--threads", default=os.cpu_count(), type=int,
                    help="Pinocchio's threads for rneaInParallel/abaInParallel")
     p.add_argument("--mjx-max-batch", default=4096, type=int)
@@ -495,6 +498,7 @@ def main(argv=None):
                    help="rewrite the bench:NAME block of docs/performance.md (--readme is an "
                         "older name of this flag)")
     args = p.parse_args(argv)
+    jaxdyn.use_cpu_cores(args.cores)  # before JAX's first computation
     jax.config.update("jax_enable_x64", True)
     all_rows = run(args)
     rows = [r for r in all_rows if "error" not in r]
