@@ -4,7 +4,7 @@ Every kernel takes a ``Model`` and the arrays of ONE configuration, is ``jit``-,
 ``grad``-able, and never mutates anything. Conventions are stated in ``jaxdyn.spatial``.
 """
 
-from . import centroidal, coupling, parallel, robots, spatial
+from . import centroidal, contacts, coupling, parallel, robots, spatial
 from .batching import chunked, map_batched
 from .builder import ModelBuilder, ModelError
 from .model import UnknownNameError
@@ -82,6 +82,7 @@ __all__ = [
     "center_of_mass",
     "center_of_mass_velocity",
     "centroidal",
+    "contacts",
     "centroidal_inertia",
     "centroidal_momentum",
     "centroidal_momentum_matrix",

@@ -1,0 +1,276 @@
+"""Rigid contacts: constrained forward dynamics, impulses and the KKT inverse (Pinocchio's
+``constraintDynamics``, ``forwardDynamics`` with a contact Jacobian, ``impulseDynamics``,
+``computeKKTContactDynamicMatrixInverse``).
+
+A ``Contacts`` set holds ``nc`` contacts of fixed shape, so it batches under ``jax.vmap``:
+each is a target (a body or frame name) with a type, 3 (a point: its linear velocity is held
+at zero) or 6 (a frame: its whole twist), and the coordinates of its constraint,
+``"local"`` (the target frame) or ``"local_world_aligned"`` (world axes at the target's
+origin), as Pinocchio's ``RigidConstraintModel`` with ``joint2`` the world. Its arrays are
+Baumgarte gains ``kp``, ``kd`` (nc,), the placement each contact is held at (``rotation``
+(nc, 3, 3), ``translation`` (nc, 3), in the world) and ``active`` (nc,): a schedule changes
+``active``, not shapes. Inactive contacts give exactly ``forward_dynamics``.
+
+Stacking the contacts' rows (3 or 6 each, in contact order; a 6-D contact's rows are
+``[angular; linear]``, jaxdyn's order, where Pinocchio's are ``[linear; angular]``):
+
+* ``contact_jacobian`` ``Jc(q)`` (m, nv) and ``contact_drift`` ``gamma(q, qd)`` (m,), so that a
+  held contact obeys ``Jc qdd + gamma = 0``. ``gamma`` is the contact's acceleration at
+  ``qdd = 0`` (classical, ``pddot``, for a point; spatial for a frame) minus the Baumgarte
+  term ``-kp e - kd edot`` (``e``: the placement error, ``-log6`` of the held placement
+  relative to the target's for a frame, as Pinocchio).
+* ``constrained_forward_dynamics`` ``(qdd, lam)`` with ``M qdd + h = tau + Jc^T lam`` and the
+  constraint: ``lam`` are the contact forces (wrenches ``[torque; force]`` for a frame)
+  on the robot, in each contact's coordinates. ``damping`` adds ``damping * 1`` to the
+  Delassus matrix ``Jc M^-1 Jc^T`` (Pinocchio's ``forwardDynamics(..., damping)``): needed
+  when contacts are redundant (e.g. two 6-D contacts closing a loop), otherwise the solve
+  is singular and gives NaN (``jaxdyn.checked`` reports it).
+
+The solves are Cholesky factorisations (``jaxdyn.linalg``); derivatives are JAX's, exact,
+through every step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import compute, linalg, spatial
+from .dynamics import forward_dynamics, mass_matrix
+from .jacobians import _resolve, _target_motion, frame_jacobian
+from .model import Model
+
+__all__ = ["Contacts", "contacts", "contact_jacobian", "contact_drift",
+           "constrained_forward_dynamics", "impulse_dynamics", "kkt_inverse"]
+
+TYPES = (3, 6)
+REFERENCES = ("local", "local_world_aligned")
+
+
+def _static(**kw):
+    return field(metadata={"static": True}, **kw)
+
+
+@dataclass(frozen=True)
+class Contacts:
+    """``nc`` rigid contacts (module notes). Static: ``targets``, ``types``, ``references``;
+    arrays: ``kp``, ``kd`` (nc,), ``rotation`` (nc, 3, 3), ``translation`` (nc, 3), ``active``
+    (nc,) bool. Build with ``jaxdyn.contacts.contacts``."""
+
+    targets: tuple[str, ...] = _static()
+    types: tuple[int, ...] = _static()
+    references: tuple[str, ...] = _static()
+    kp: jax.Array = None
+    kd: jax.Array = None
+    rotation: jax.Array = None
+    translation: jax.Array = None
+    active: jax.Array = None
+
+    @property
+    def size(self) -> int:
+        """m: the number of constraint rows, the sum of the types."""
+        return sum(self.types)
+
+    def rows_active(self):
+        """(m,) bool: each row's contact is active."""
+        return jnp.repeat(jnp.asarray(self.active), np.asarray(self.types),
+                          total_repeat_length=self.size)
+
+    def replace(self, **changes) -> Contacts:
+        """A copy with some arrays changed (e.g. ``active`` for a schedule)."""
+        return Contacts(**{**self.__dict__, **changes})
+
+
+jax.tree_util.register_dataclass(
+    Contacts, data_fields=["kp", "kd", "rotation", "translation", "active"],
+    meta_fields=["targets", "types", "references"])
+
+
+def contacts(model: Model, targets, types=3, references="local_world_aligned", kp=0.0,
+             kd=0.0, q=None, active=True) -> Contacts:
+    """A contact set on ``targets`` (body or frame names).
+
+    Args:
+        types: 3 (point) or 6 (frame), one for all or one per contact.
+        references: ``"local"`` or ``"local_world_aligned"``, one for all or one per contact.
+        kp, kd: Baumgarte gains (scalars or (nc,)); 0 holds only the acceleration.
+        q: (nq,) configuration whose target placements the contacts hold (for the
+            Baumgarte terms); default: the placement the targets have at ``q = neutral``.
+        active: bool or (nc,) bools.
+    Raises:
+        UnknownNameError: a target is not a body or frame of the model.
+        ValueError: a type or reference is not one of ``TYPES`` / ``REFERENCES``.
+    """
+    targets = (targets,) if isinstance(targets, str) else tuple(targets)
+    if not targets:
+        raise ValueError("contacts: give at least one target")
+    nc = len(targets)
+    per = lambda x: (x,) * nc if isinstance(x, (int, str)) else tuple(x)
+    types, references = per(types), per(references)
+    for name, values, allowed in (("types", types, TYPES), ("references", references,
+                                                            REFERENCES)):
+        if len(values) != nc:
+            raise ValueError(f"contacts: {len(values)} {name} for {nc} targets")
+        for v in values:
+            if v not in allowed:
+                raise ValueError(f"contacts: {name[:-1]} {v!r} is not one of {allowed}")
+    for t in targets:
+        _resolve(model, t)  # UnknownNameError with close matches
+    dtype = model.dtype
+    if q is None:
+        from .joints import neutral_configuration
+        q = neutral_configuration(model)
+    poses = [target_placement(model, q, t) for t in targets]
+    vec = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), (nc,))
+    return Contacts(targets, types, references, kp=vec(kp), kd=vec(kd),
+                    rotation=jnp.stack([R for R, _ in poses]),
+                    translation=jnp.stack([p for _, p in poses]),
+                    active=jnp.broadcast_to(jnp.asarray(active, bool), (nc,)))
+
+
+def target_placement(model: Model, q, target: str):
+    """(R (3, 3), p (3,)): the world placement of ``target`` at ``q``."""
+    _, _, X_wt = _target_motion(model, q, jnp.zeros(model.nv, model.dtype),
+                                jnp.zeros(model.nv, model.dtype), target, None)
+    return X_wt
+
+
+def _quaternion(R):
+    """Unit quaternion (w, x, y, z) of a rotation matrix, traceable (Shepperd's method: the
+    branch of the largest of 1 + trace and the diagonal terms)."""
+    t = jnp.trace(R)
+    d = jnp.diagonal(R)
+    cands = jnp.stack([
+        jnp.stack([1 + t, R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]),
+        jnp.stack([R[2, 1] - R[1, 2], 1 + 2 * d[0] - t, R[0, 1] + R[1, 0], R[0, 2] + R[2, 0]]),
+        jnp.stack([R[0, 2] - R[2, 0], R[0, 1] + R[1, 0], 1 + 2 * d[1] - t, R[1, 2] + R[2, 1]]),
+        jnp.stack([R[1, 0] - R[0, 1], R[0, 2] + R[2, 0], R[1, 2] + R[2, 1], 1 + 2 * d[2] - t]),
+    ])
+    k = jnp.argmax(jnp.stack([t, d[0], d[1], d[2]]))
+    quat = cands[k]
+    return quat / jnp.linalg.norm(quat)
+
+
+def _log6(R, p):
+    """Pinocchio's ``log6`` of (R, p) in jaxdyn's order ``[angular; linear]`` (6,)."""
+    w = spatial.quat_log(_quaternion(R))
+    theta_sq = jnp.dot(w, w)
+    small = theta_sq < 1e-8
+    t = jnp.sqrt(jnp.where(small, 1.0, theta_sq))
+    # V^-1 = 1 - [w]/2 + c [w]^2, c = (1 - t sin t / (2 (1 - cos t))) / t^2 (1/12 at t = 0)
+    c = jnp.where(small, 1.0 / 12.0 + theta_sq / 720.0,
+                  (1.0 - t * jnp.sin(t) / (2.0 * (1.0 - jnp.cos(t)))) / jnp.where(small, 1.0,
+                                                                                theta_sq))
+    v = p - 0.5 * spatial.cross(w, p) + c * spatial.cross(w, spatial.cross(w, p))
+    return jnp.concatenate([w, v])
+
+
+def _one_contact(model, q, qd, contacts, k):
+    """(J (d, nv), gamma (d,)) of contact k (module notes)."""
+    target, d, ref = contacts.targets[k], contacts.types[k], contacts.references[k]
+    zero = jnp.zeros_like(qd)
+    V, A, (R, p) = _target_motion(model, q, qd, zero, target, None)  # target frame
+    J = frame_jacobian(model, q, target, None, ref)
+    w, v = V[:3], V[3:]
+    Rd, pd = contacts.rotation[k].astype(R.dtype), contacts.translation[k].astype(R.dtype)
+    R_rel, p_rel = spatial.transpose(R) @ Rd, spatial.matvec(spatial.transpose(R), pd - p)
+    kp, kd = contacts.kp[k].astype(R.dtype), contacts.kd[k].astype(R.dtype)
+    if d == 3:
+        drift = A[3:] + spatial.cross(w, v)                  # classical, target frame
+        correction = kp * p_rel - kd * v                     # -kp e - kd edot, e = -p_rel
+        out = drift - correction
+        if ref == "local_world_aligned":
+            out = spatial.matvec(R, out)
+        return J[3:], out
+    correction = kp * _log6(R_rel, p_rel) - kd * V           # e = -log6(c1Mc2)
+    out = A - correction
+    if ref == "local_world_aligned":
+        out = jnp.concatenate([spatial.matvec(R, out[:3]), spatial.matvec(R, out[3:])])
+    return J, out
+
+
+def _stacked(model, q, qd, contacts):
+    parts = [_one_contact(model, q, qd, contacts, k) for k in range(len(contacts.targets))]
+    return jnp.concatenate([J for J, _ in parts]), jnp.concatenate([g for _, g in parts])
+
+
+@jax.jit
+@compute.scoped
+def contact_jacobian(model: Model, q, contacts: Contacts):
+    """``Jc(q)`` (m, nv): the contacts' rows of ``frame_jacobian`` in their references (3-D:
+    the linear rows), active or not."""
+    return _stacked(model, q, jnp.zeros(model.nv, jnp.result_type(q, model.dtype)),
+                    contacts)[0]
+
+
+@jax.jit
+@compute.scoped
+def contact_drift(model: Model, q, qd, contacts: Contacts):
+    """``gamma(q, qd)`` (m,): a held contact obeys ``Jc qdd + gamma = 0`` (module notes)."""
+    return _stacked(model, q, qd, contacts)[1]
+
+
+def _masked(contacts, J, damping):
+    """J with inactive rows zeroed, and a function D -> the Delassus matrix to factor."""
+    rows = contacts.rows_active()
+    J = jnp.where(rows[:, None], J, 0.0)
+    m = J.shape[0]
+    eye = jnp.eye(m, dtype=J.dtype)
+    both = rows[:, None] & rows[None, :]
+    return J, rows, lambda D: jnp.where(both, D + damping * eye, eye)
+
+
+@jax.jit
+@compute.scoped
+def constrained_forward_dynamics(model: Model, q, qd, tau, contacts: Contacts, damping=0.0):
+    """``(qdd (nv,), lam (m,))`` with ``M qdd + h = tau + Jc^T lam`` and ``Jc qdd + gamma = 0``
+    for the active contacts (``lam`` = 0 for the others); Pinocchio's ``constraintDynamics``
+    (and ``forwardDynamics(model, data, q, v, tau, J, gamma, damping)``).
+
+    ``qdd = a0 + M^-1 Jc^T lam`` with ``a0 = forward_dynamics(q, qd, tau)`` and
+    ``(Jc M^-1 Jc^T + damping) lam = -(gamma + Jc a0)``, so no active contact gives
+    ``forward_dynamics`` (to the last bit) and ``lam = 0``."""
+    a0 = forward_dynamics(model, q, qd, tau)
+    J, gamma = _stacked(model, q, qd, contacts)
+    J, rows, delassus = _masked(contacts, J, damping)
+    M = mass_matrix(model, q)
+    Minv_Jt = linalg.spd_solve(M, J.T)
+    rhs = jnp.where(rows, -(gamma + J @ a0), 0.0)
+    lam = linalg.spd_solve(delassus(J @ Minv_Jt), rhs)
+    return a0 + Minv_Jt @ lam, lam
+
+
+@jax.jit
+@compute.scoped
+def impulse_dynamics(model: Model, q, qd_minus, contacts: Contacts, restitution=0.0,
+                     damping=0.0):
+    """``(qd_plus (nv,), impulse (m,))`` of an impact: ``M (qd_plus - qd_minus) = Jc^T
+    impulse`` and ``Jc qd_plus = -restitution Jc qd_minus`` on the active contacts
+    (Pinocchio's ``impulseDynamics``)."""
+    J = contact_jacobian(model, q, contacts)
+    J, rows, delassus = _masked(contacts, J, damping)
+    M = mass_matrix(model, q)
+    Minv_Jt = linalg.spd_solve(M, J.T)
+    rhs = jnp.where(rows, -(1.0 + restitution) * (J @ qd_minus), 0.0)
+    impulse = linalg.spd_solve(delassus(J @ Minv_Jt), rhs)
+    return qd_minus + Minv_Jt @ impulse, impulse
+
+
+@jax.jit
+@compute.scoped
+def kkt_inverse(model: Model, q, contacts: Contacts, damping=0.0):
+    """Inverse (nv + m, nv + m) of the KKT matrix ``[[M, Jc^T], [Jc, -damping]]`` of the active
+    contacts (Pinocchio's ``computeKKTContactDynamicMatrixInverse``). An inactive contact's
+    rows and columns are those of a ``-1`` on the diagonal, so the blocks keep their shape."""
+    J = contact_jacobian(model, q, contacts)
+    J, rows, delassus = _masked(contacts, J, damping)
+    M = mass_matrix(model, q)
+    Minv = linalg.spd_solve(M, jnp.eye(model.nv, dtype=M.dtype))
+    Minv_Jt = Minv @ J.T
+    Dinv = linalg.spd_solve(delassus(J @ Minv_Jt), jnp.eye(J.shape[0], dtype=M.dtype))
+    top_left = Minv - Minv_Jt @ Dinv @ Minv_Jt.T
+    top_right = Minv_Jt @ Dinv
+    return jnp.block([[top_left, top_right], [top_right.T, -Dinv]])

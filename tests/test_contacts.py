@@ -1,0 +1,220 @@
+"""jaxdyn.contacts against Pinocchio (constraintDynamics with RigidConstraintModels,
+impulseDynamics, computeKKTContactDynamicMatrixInverse) and against its own identities."""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxdyn
+from jaxdyn import contacts as C
+
+pin = pytest.importorskip("pinocchio")
+
+from models import get, pinocchio_model  # noqa: E402
+from reference import PinocchioMap  # noqa: E402
+
+#: (robot, contact targets): a floating base on its feet, a fixed base holding its hand.
+CASES = {"solo12": ("FL_FOOT", "HR_FOOT"), "panda_urdf": ("panda_hand",)}
+KINDS = [(3, "local_world_aligned"), (3, "local"), (6, "local"), (6, "local_world_aligned")]
+RTOL = 1e-9
+
+
+@functools.cache
+def _setup(robot):
+    model = get(robot, np.float64)
+    pm = pinocchio_model(robot)
+    return model, pm, PinocchioMap(model, pm)
+
+
+def _state(model, seed):
+    key = jax.random.PRNGKey(seed)
+    q = jaxdyn.random_configuration(model, key)
+    rng = np.random.default_rng(seed)
+    qd, tau = rng.standard_normal((2, model.nv))
+    return q, jnp.asarray(qd), jnp.asarray(tau)
+
+
+def _held_at(model, q, targets, seed):
+    """Placements near the targets' at q (so the Baumgarte terms are not zero)."""
+    rng = np.random.default_rng(seed + 100)
+    dq = 0.05 * rng.standard_normal(model.nv)
+    return jaxdyn.integrate_configuration(model, q, jnp.asarray(dq), 1.0)
+
+
+def _rows_to_pin(types):
+    """Permutation of our stacked rows into Pinocchio's ([linear; angular] per 6-D contact)."""
+    order, start = [], 0
+    for d in types:
+        order += list(range(start, start + d)) if d == 3 else \
+            list(range(start + 3, start + 6)) + list(range(start, start + 3))
+        start += d
+    return np.asarray(order)
+
+
+def _pin_contacts(pm, targets, types, refs, kp, kd, held):
+    """RigidConstraintModels on the targets' BODY frames, held at ``held`` (R, p) pairs."""
+    models = pin.StdVec_RigidConstraintModel()
+    for t, d, ref, (R, p) in zip(targets, types, refs, held):
+        f = pm.frames[pm.getFrameId(t)]
+        kind = pin.ContactType.CONTACT_3D if d == 3 else pin.ContactType.CONTACT_6D
+        frame = (pin.ReferenceFrame.LOCAL if ref == "local"
+                 else pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        cm = pin.RigidConstraintModel(kind, pm, f.parentJoint, f.placement, 0,
+                                      pin.SE3(np.asarray(R), np.asarray(p)), frame)
+        gains = cm.m_baumgarte_parameters  # Pinocchio 4: scalar gains
+        gains.Kp, gains.Kd = kp, kd
+        cm.setBaumgarteCorrectorParameters(gains)
+        models.append(cm)
+    return models
+
+
+@pytest.mark.parametrize("robot", list(CASES))
+@pytest.mark.parametrize("kind", KINDS, ids=[f"{d}d-{r}" for d, r in KINDS])
+def test_constrained_forward_dynamics_matches_pinocchio(robot, kind):
+    model, pm, pmap = _setup(robot)
+    d, ref = kind
+    targets = CASES[robot]
+    kp, kd = 7.0, 3.0
+    for seed in range(3):
+        q, qd, tau = _state(model, seed)
+        cs = C.contacts(model, targets, d, ref, kp=kp, kd=kd,
+                        q=_held_at(model, q, targets, seed))
+        qdd, lam = C.constrained_forward_dynamics(model, q, qd, tau, cs)
+        held = [(np.asarray(cs.rotation[k]), np.asarray(cs.translation[k]))
+                for k in range(len(targets))]
+        cms = _pin_contacts(pm, targets, cs.types, cs.references, kp, kd, held)
+        cds = pin.StdVec_RigidConstraintData()
+        for cm in cms:
+            cds.append(cm.createData())
+        data = pm.createData()
+        pin.initConstraintDynamics(pm, data, cms, cds)
+        settings = pin.ProximalSettings(1e-14, 0.0, 1)
+        a = pin.constraintDynamics(pm, data, pmap.q(q), pmap.P @ np.asarray(qd),
+                                   pmap.P @ np.asarray(tau), cms, cds, settings)
+        err_a = np.max(np.abs(pmap.P @ np.asarray(qdd) - a)) / max(1.0, np.max(np.abs(a)))
+        lam_pin = np.asarray(data.lambda_c)
+        ours = np.asarray(lam)[_rows_to_pin(cs.types)]
+        # Pinocchio's lambda_c of a LOCAL_WORLD_ALIGNED / LOCAL contact is in that frame too
+        err_l = np.max(np.abs(ours - lam_pin)) / max(1.0, np.max(np.abs(lam_pin)))
+        assert err_a <= RTOL and err_l <= RTOL, (robot, kind, seed, err_a, err_l)
+
+
+@pytest.mark.parametrize("robot", list(CASES))
+def test_identities_and_inactive_contacts(robot):
+    model, _, _ = _setup(robot)
+    targets = CASES[robot]
+    q, qd, tau = _state(model, 5)
+    cs = C.contacts(model, targets, (6,) + (3,) * (len(targets) - 1), "local", kp=2.0, kd=1.0,
+                    q=_held_at(model, q, targets, 5))
+    qdd, lam = C.constrained_forward_dynamics(model, q, qd, tau, cs)
+    J = C.contact_jacobian(model, q, cs)
+    gamma = C.contact_drift(model, q, qd, cs)
+    assert J.shape == (cs.size, model.nv) and gamma.shape == (cs.size,)
+    np.testing.assert_allclose(J @ qdd + gamma, 0.0, atol=1e-9)
+    lhs = jaxdyn.mass_matrix(model, q) @ qdd + jaxdyn.bias_forces(model, q, qd)
+    np.testing.assert_allclose(lhs, tau + J.T @ lam, atol=1e-9)
+    # no active contact: forward_dynamics (the same ABA, compiled inside the larger program:
+    # measured within 2e-15 relative, not always bitwise) and zero forces, exactly
+    off = cs.replace(active=jnp.zeros(len(targets), bool))
+    qdd0, lam0 = C.constrained_forward_dynamics(model, q, qd, tau, off)
+    fd = jaxdyn.forward_dynamics(model, q, qd, tau)
+    np.testing.assert_allclose(qdd0, fd, rtol=0, atol=1e-14 * float(jnp.max(jnp.abs(fd))))
+    np.testing.assert_array_equal(lam0, 0.0)
+    # a batch mixing schedules equals the states one by one
+    schedules = jnp.asarray([[True] * len(targets), [False] * len(targets),
+                             [True] + [False] * (len(targets) - 1)])
+    batched = jax.vmap(lambda a: C.constrained_forward_dynamics(
+        model, q, qd, tau, cs.replace(active=a)))(schedules)
+    for i, a in enumerate(schedules):
+        one = C.constrained_forward_dynamics(model, q, qd, tau, cs.replace(active=a))
+        np.testing.assert_allclose(batched[0][i], one[0], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(batched[1][i], one[1], rtol=1e-12, atol=1e-12)
+
+
+def _pin_jacobian(pm, pmap, q, targets, types, refs):
+    """Pinocchio's stacked contact Jacobian, in jaxdyn's rows and velocity order."""
+    data = pm.createData()
+    pin.computeJointJacobians(pm, data, pmap.q(q))
+    pin.updateFramePlacements(pm, data)
+    rows = []
+    for t, d, ref in zip(targets, types, refs):
+        frame = (pin.ReferenceFrame.LOCAL if ref == "local"
+                 else pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        Jf = pin.getFrameJacobian(pm, data, pm.getFrameId(t), frame) @ pmap.P  # ours: v
+        rows.append(Jf[:3] if d == 3 else np.concatenate([Jf[3:], Jf[:3]]))
+    return np.concatenate(rows)
+
+
+@pytest.mark.parametrize("robot", list(CASES))
+def test_jacobian_impulse_and_kkt_inverse_match_pinocchio(robot):
+    model, pm, pmap = _setup(robot)
+    targets = CASES[robot]
+    types = (3,) * len(targets) if robot == "solo12" else (6,)
+    q, qd, _ = _state(model, 7)
+    cs = C.contacts(model, targets, types, "local_world_aligned")
+    J = np.asarray(C.contact_jacobian(model, q, cs))
+    np.testing.assert_allclose(J, _pin_jacobian(pm, pmap, q, targets, types, cs.references),
+                               atol=1e-12)
+    J_pin = J[_rows_to_pin(types)] @ pmap.P.T   # Pinocchio's rows and velocity order
+    data = pm.createData()
+    for r in (0.0, 0.5):
+        qd_plus, impulse = C.impulse_dynamics(model, q, qd, cs, restitution=r)
+        v = pin.impulseDynamics(pm, data, pmap.q(q), pmap.P @ np.asarray(qd), J_pin, r, 0.0)
+        np.testing.assert_allclose(pmap.P @ np.asarray(qd_plus), v, rtol=RTOL, atol=RTOL)
+        np.testing.assert_allclose(np.asarray(impulse)[_rows_to_pin(types)], data.impulse_c,
+                                   rtol=RTOL, atol=RTOL)
+        np.testing.assert_allclose(J @ qd_plus, -r * (J @ qd), atol=1e-9)
+    K = np.asarray(C.kkt_inverse(model, q, cs))
+    K_pin = pin.computeKKTContactDynamicMatrixInverse(pm, data, pmap.q(q), J_pin)
+    # ours: [[M, J^T], [J, 0]] in (v, rows); map into Pinocchio's (v, rows) order
+    n, m = model.nv, cs.size
+    perm = np.zeros((n + m, n + m))
+    perm[:n, :n] = pmap.P
+    perm[n:, n:] = np.eye(m)[_rows_to_pin(types)]
+    np.testing.assert_allclose(perm @ K @ perm.T, K_pin, rtol=1e-8, atol=1e-8)
+
+
+def test_derivatives_against_central_differences_and_float32():
+    model, _, _ = _setup("solo12")
+    targets = CASES["solo12"]
+    q, qd, tau = _state(model, 9)
+    cs = C.contacts(model, targets, 3, "local_world_aligned", kp=5.0, kd=2.0,
+                    q=_held_at(model, q, targets, 9))
+    f = lambda qd, tau: jnp.concatenate(C.constrained_forward_dynamics(model, q, qd, tau, cs))
+    Jqd, Jtau = jax.jacfwd(f, argnums=(0, 1))(qd, tau)
+    eps = 1e-6
+    for k in range(0, model.nv, 5):
+        e = jnp.zeros(model.nv).at[k].set(eps)
+        np.testing.assert_allclose((f(qd + e, tau) - f(qd - e, tau)) / (2 * eps), Jqd[:, k],
+                                   rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose((f(qd, tau + e) - f(qd, tau - e)) / (2 * eps), Jtau[:, k],
+                                   rtol=1e-6, atol=1e-6)
+    g = jax.grad(lambda tau: jnp.sum(f(qd, tau) ** 2))(tau)
+    np.testing.assert_allclose(g, 2 * Jtau.T @ f(qd, tau), rtol=1e-9)
+    # float32 within the envelope of the other float32 tests
+    m32 = model.astype(np.float32)
+    cs32 = jax.tree_util.tree_map(lambda x: x.astype(np.float32) if x.dtype == np.float64
+                                  else x, cs)
+    out32 = C.constrained_forward_dynamics(m32, q.astype(np.float32), qd.astype(np.float32),
+                                           tau.astype(np.float32), cs32)
+    out64 = C.constrained_forward_dynamics(model, q, qd, tau, cs)
+    for a, b in zip(out32, out64):
+        assert a.dtype == np.float32
+        np.testing.assert_allclose(a, b, rtol=2e-3, atol=2e-3 * float(jnp.max(jnp.abs(b))))
+
+
+def test_bad_input_is_a_clear_error():
+    model, _, _ = _setup("panda_urdf")
+    with pytest.raises(jaxdyn.UnknownNameError, match="panda_hnd"):
+        C.contacts(model, "panda_hnd")
+    with pytest.raises(ValueError, match="type 4 is not one of"):
+        C.contacts(model, "panda_hand", 4)
+    with pytest.raises(ValueError, match="reference 'world' is not one of"):
+        C.contacts(model, "panda_hand", 3, "world")
+    with pytest.raises(ValueError, match="2 types for 1 targets"):
+        C.contacts(model, "panda_hand", (3, 6))
