@@ -26,12 +26,14 @@ Stacking the contacts' rows (3 or 6 each, in contact order; a 6-D contact's rows
   when contacts are redundant (e.g. two 6-D contacts closing a loop), otherwise the solve
   is singular and gives NaN (``jaxdyn.checked`` reports it).
 
-The solves are Cholesky factorisations (``jaxdyn.linalg``); derivatives are JAX's, exact,
-through every step.
+The solves are Cholesky factorisations (``jaxdyn.linalg``). The constrained dynamics'
+derivatives come from the implicit function theorem on its two residuals (see
+``constrained_forward_dynamics``); the other functions' are JAX's through every step.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import jax
@@ -39,9 +41,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import compute, linalg, spatial
-from .dynamics import forward_dynamics, mass_matrix
+from .dynamics import forward_dynamics, inverse_dynamics, mass_matrix
 from .jacobians import _resolve, _target_motion, frame_jacobian
 from .model import Model
+from .parallel import dense_tangent
 
 __all__ = ["Contacts", "contacts", "contact_jacobian", "contact_drift",
            "constrained_forward_dynamics", "impulse_dynamics", "kkt_inverse"]
@@ -232,7 +235,17 @@ def constrained_forward_dynamics(model: Model, q, qd, tau, contacts: Contacts, d
 
     ``qdd = a0 + M^-1 Jc^T lam`` with ``a0 = forward_dynamics(q, qd, tau)`` and
     ``(Jc M^-1 Jc^T + damping) lam = -(gamma + Jc a0)``, so no active contact gives
-    ``forward_dynamics`` (to the last bit) and ``lam = 0``."""
+    ``forward_dynamics`` (to the last bit) and ``lam = 0``.
+
+    Derivatives (in the state, ``tau``, the model's and the contacts' numbers) are those of
+    the implicit function: the tangents of the residuals ``ID(q, qd, qdd) - tau - Jc^T lam``
+    and ``Jc qdd + gamma + damping lam`` (forward mode of the RNEA and of the contact
+    kinematics) solved with the same Delassus factor, as Pinocchio's
+    ``computeConstraintDynamicsDerivatives`` builds them from the RNEA derivatives."""
+    return _constrained_implicit(model, q, qd, tau, contacts, damping)
+
+
+def _constrained(model, q, qd, tau, contacts, damping):
     a0 = forward_dynamics(model, q, qd, tau)
     J, gamma = _stacked(model, q, qd, contacts)
     J, rows, delassus = _masked(contacts, J, damping)
@@ -241,6 +254,36 @@ def constrained_forward_dynamics(model: Model, q, qd, tau, contacts: Contacts, d
     rhs = jnp.where(rows, -(gamma + J @ a0), 0.0)
     lam = linalg.spd_solve(delassus(J @ Minv_Jt), rhs)
     return a0 + Minv_Jt @ lam, lam
+
+
+@jax.custom_jvp
+def _constrained_implicit(model, q, qd, tau, contacts, damping):
+    return _constrained(model, q, qd, tau, contacts, damping)
+
+
+@functools.partial(_constrained_implicit.defjvp, symbolic_zeros=True)
+def _constrained_implicit_jvp(primals, tangents):
+    model, q, qd, tau, contacts, damping = primals
+    qdd, lam = _constrained(*primals)
+    dense = jax.tree_util.tree_map(dense_tangent, primals, tangents,
+                                   is_leaf=lambda t: t is None)
+
+    def residuals(model, q, qd, tau, contacts, damping):
+        J, gamma = _stacked(model, q, qd, contacts)
+        J, rows, _ = _masked(contacts, J, damping)
+        r1 = inverse_dynamics(model, q, qd, qdd) - tau - J.T @ lam
+        r2 = jnp.where(rows, J @ qdd + gamma + damping * lam, 0.0)
+        return r1, r2
+
+    _, (dr1, dr2) = jax.jvp(residuals, primals, dense)
+    # [[M, -Jc^T], [Jc, damping]] [dqdd; dlam] = -[dr1; dr2] (inactive rows: dlam = 0)
+    J = contact_jacobian(model, q, contacts)
+    J, rows, delassus = _masked(contacts, J, damping)
+    M = mass_matrix(model, q)
+    Minv_Jt = linalg.spd_solve(M, J.T)
+    Minv_dr1 = linalg.spd_solve(M, -dr1)  # apart: the tangents' part must stay linear
+    dlam = linalg.spd_solve(delassus(J @ Minv_Jt), jnp.where(rows, -dr2 - J @ Minv_dr1, 0.0))
+    return (qdd, lam), (Minv_dr1 + Minv_Jt @ dlam, dlam)
 
 
 @jax.jit

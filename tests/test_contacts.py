@@ -218,3 +218,30 @@ def test_bad_input_is_a_clear_error():
         C.contacts(model, "panda_hand", 3, "world")
     with pytest.raises(ValueError, match="2 types for 1 targets"):
         C.contacts(model, "panda_hand", (3, 6))
+
+
+def test_implicit_derivatives_equal_autodiff_through_the_solve():
+    """The custom JVP (implicit function theorem on the two residuals) against JAX's forward
+    and reverse mode through the plain computation, in q, qd, tau, the masses, kp, damping;
+    one contact active, one not (the other test has both active)."""
+    model, _, _ = _setup("solo12")
+    targets = CASES["solo12"]
+    q, qd, tau = _state(model, 11)
+    cs = C.contacts(model, targets, (6, 3), ("local", "local_world_aligned"), kp=4.0, kd=1.5,
+                    q=_held_at(model, q, targets, 11))
+    c = cs.replace(active=jnp.asarray([True, False]))
+
+    def both(f):
+        return lambda q, qd, tau, mass, kp, damping: jnp.concatenate(f(
+            model.replace(mass=mass), q, qd, tau, c.replace(kp=kp), damping))
+
+    args = (q, qd, tau, model.mass, c.kp, 0.01)
+    ours = jax.jacfwd(both(C.constrained_forward_dynamics), argnums=range(6))(*args)
+    ref = jax.jacfwd(both(C._constrained), argnums=range(6))(*args)
+    for a, b in zip(ours, ref):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * float(jnp.max(jnp.abs(b))))
+    loss = lambda f: lambda *x: jnp.sum(both(f)(*x) ** 2)
+    g_ours = jax.grad(loss(C.constrained_forward_dynamics), argnums=range(6))(*args)
+    g_ref = jax.grad(loss(C._constrained), argnums=range(6))(*args)
+    for a, b in zip(g_ours, g_ref):
+        np.testing.assert_allclose(a, b, rtol=1e-8, atol=1e-8 * float(jnp.max(jnp.abs(b))))
