@@ -47,6 +47,7 @@ import jax.numpy as jnp
 
 from . import compute, linalg, spatial
 from .checks import check_state, check_vector
+from .contacts import constrained_forward_dynamics, impulse_dynamics
 from .dynamics import forward_dynamics, inverse_dynamics, mass_matrix
 from .joint_types import joint_type
 from .joints import difference_configuration, free_joints, integrate_configuration
@@ -101,15 +102,18 @@ def _body_acceleration(model: Model, q, qd, wdot):
     return wdot
 
 
-def _qdd(model: Model, q, qd, tau, f_ext):
-    """Accelerations under ``tau`` and the passive damping ``-damping * qd``."""
+def _qdd(model: Model, q, qd, tau, f_ext, contacts=None):
+    """Accelerations under ``tau`` and the passive damping ``-damping * qd`` (and the active
+    contacts of ``contacts``, if given)."""
+    if contacts is not None:
+        return constrained_forward_dynamics(model, q, qd, tau - model.damping * qd, contacts)[0]
     return forward_dynamics(model, q, qd, tau - model.damping * qd, f_ext)
 
 
-def _semi_implicit_euler(model, q, qd, tau, dt, f_ext, implicit_damping=True):
+def _semi_implicit_euler(model, q, qd, tau, dt, f_ext, contacts=None, implicit_damping=True):
     # a: d/dt of the world velocity, in the step's body coordinates (T^-1 of it)
     a = _body_velocity(model, q, _world_acceleration(model, q, qd,
-                                                     _qdd(model, q, qd, tau, f_ext)))
+                                                     _qdd(model, q, qd, tau, f_ext, contacts)))
     if implicit_damping:  # (M + dt D) a_implicit = M a_explicit (MuJoCo's Euler)
         M = mass_matrix(model, q)
         a = linalg.spd_solve(M + dt * jnp.diag(model.damping.astype(M.dtype)), M @ a)
@@ -118,8 +122,8 @@ def _semi_implicit_euler(model, q, qd, tau, dt, f_ext, implicit_damping=True):
     return q_next, _body_velocity(model, q_next, w)
 
 
-def _semi_implicit_euler_explicit_damping(model, q, qd, tau, dt, f_ext):
-    return _semi_implicit_euler(model, q, qd, tau, dt, f_ext, implicit_damping=False)
+def _semi_implicit_euler_explicit_damping(model, q, qd, tau, dt, f_ext, contacts=None):
+    return _semi_implicit_euler(model, q, qd, tau, dt, f_ext, contacts, implicit_damping=False)
 
 
 def _rotation_joints(model: Model):
@@ -147,7 +151,7 @@ def _algebra_rates(model: Model, theta, w):
     return w
 
 
-def _rk4(model, q, qd, tau, dt, f_ext):
+def _rk4(model, q, qd, tau, dt, f_ext, contacts=None):
     """Runge-Kutta-Munthe-Kaas RK4: stage i sits at ``q (+) theta_i`` with ``theta_i = dt sum_j
     a_ij k_j`` in the Lie algebra of each joint, ``k_j`` the stage rates."""
     w0 = _world_velocity(model, q, qd)
@@ -162,7 +166,8 @@ def _rk4(model, q, qd, tau, dt, f_ext):
         qd_i = _body_velocity(model, q_i, w_i)
         rates.append(_algebra_rates(model, theta, w_i))
         accelerations.append(_world_acceleration(model, q_i, qd_i,
-                                                 _qdd(model, q_i, qd_i, tau, f_ext)))
+                                                 _qdd(model, q_i, qd_i, tau, f_ext,
+                                                      contacts)))
     k_mean = sum(b * k for b, k in zip(_RK4_B, rates))
     wdot_mean = sum(b * acc for b, acc in zip(_RK4_B, accelerations))
     q_next = integrate_configuration(model, q, _body_velocity(model, q, k_mean), dt)
@@ -176,7 +181,8 @@ _STEPPERS = {SEMI_IMPLICIT_EULER: _semi_implicit_euler,
 
 @functools.partial(jax.jit, static_argnames=("method",))
 @compute.scoped
-def step(model: Model, q, qd, tau, dt, method: str = SEMI_IMPLICIT_EULER, f_ext=None):
+def step(model: Model, q, qd, tau, dt, method: str = SEMI_IMPLICIT_EULER, f_ext=None,
+         contacts=None):
     """One time step of the equations of motion under the joint forces ``tau``.
 
     Args:
@@ -184,18 +190,33 @@ def step(model: Model, q, qd, tau, dt, method: str = SEMI_IMPLICIT_EULER, f_ext=
             step (damping is added: see the module notes). dt: scalar step (s).
         method: one of ``METHODS``.
         f_ext: optional (nbodies, 6) external wrench per body, body frame, held over the step.
+        contacts: optional ``jaxdyn.contacts.Contacts``: the accelerations are
+            ``constrained_forward_dynamics``'s (methods with explicit damping only).
     Returns:
         (q_next (nq,), qd_next (nv,)).
     """
     _check_method(method)
+    _check_contacts(method, f_ext, contacts)
     q, qd, tau = check_state(model, q=q, qd=qd, tau=tau)
-    return _STEPPERS[method](model, q, qd, tau, jnp.asarray(dt, model.dtype), f_ext)
+    return _STEPPERS[method](model, q, qd, tau, jnp.asarray(dt, model.dtype), f_ext, contacts)
+
+
+def _check_contacts(method, f_ext, contacts):
+    if contacts is None:
+        return
+    if method == SEMI_IMPLICIT_EULER:
+        raise ValueError(f"contacts need a method with explicit damping: "
+                         f"{SEMI_IMPLICIT_EULER_EXPLICIT_DAMPING!r} or {RK4!r} (the implicit "
+                         f"damping of {SEMI_IMPLICIT_EULER!r} is not built into the "
+                         "constrained solve)")
+    if f_ext is not None:
+        raise ValueError("contacts and f_ext together are not supported: pass one")
 
 
 @functools.partial(jax.jit, static_argnames=("method", "remat"))
 @compute.scoped
 def rollout(model: Model, q0, qd0, taus, dt, method: str = SEMI_IMPLICIT_EULER, f_ext=None,
-            remat: bool = False):
+            remat: bool = False, contacts=None, schedule=None):
     """Simulate ``T`` steps from ``(q0, qd0)`` under the torque sequence ``taus`` (a
     ``lax.scan`` of ``step``).
 
@@ -207,6 +228,12 @@ def rollout(model: Model, q0, qd0, taus, dt, method: str = SEMI_IMPLICIT_EULER, 
             (T, nbodies, 6) per step.
         remat: recompute each step in reverse mode instead of storing its intermediates
             (``jax.checkpoint``): memory O(T) states instead of O(T) ABA passes.
+        contacts: optional ``jaxdyn.contacts.Contacts`` held during the steps (methods with
+            explicit damping only: see ``step``).
+        schedule: optional (T, nc) bools, the contacts active at each step (default:
+            ``contacts.active`` throughout). A contact that becomes active at a step first
+            stops its velocity by an impact (``impulse_dynamics``, restitution 0), as
+            contact-implicit schedules need.
     Returns:
         (q (T + 1, nq), qd (T + 1, nv)): the initial state, then the state after each step.
     """
@@ -224,17 +251,33 @@ def rollout(model: Model, q0, qd0, taus, dt, method: str = SEMI_IMPLICIT_EULER, 
             raise ValueError(f"`f_ext` must have shape (nbodies, 6) = {(model.nbodies, 6)} or "
                              f"(T, nbodies, 6) = {(taus.shape[0], model.nbodies, 6)}, got "
                              f"shape {tuple(jnp.shape(f_ext))}")
+    _check_contacts(method, f_ext, contacts)
+    if schedule is not None:
+        if contacts is None:
+            raise ValueError("a contact `schedule` needs `contacts`")
+        schedule = jnp.asarray(schedule, bool)
+        if schedule.shape != (taus.shape[0], len(contacts.targets)):
+            raise ValueError(f"`schedule` must have shape (T, nc) = "
+                             f"{(taus.shape[0], len(contacts.targets))}, got "
+                             f"{tuple(schedule.shape)}")
     dt = jnp.asarray(dt, model.dtype)
     stepper = _STEPPERS[method]
 
-    def body(state, inputs):
-        tau, f = inputs
-        state = stepper(model, *state, tau, dt, f if per_step else f_ext)
-        return state, state
+    def body(carry, inputs):
+        q, qd, before = carry
+        tau, f, now = inputs
+        held = contacts
+        if schedule is not None:
+            qd = impulse_dynamics(model, q, qd, contacts.replace(active=now & ~before))[0]
+            held, before = contacts.replace(active=now), now
+        q, qd = stepper(model, q, qd, tau, dt, f if per_step else f_ext, held)
+        return (q, qd, before), (q, qd)
 
     if remat:
         body = jax.checkpoint(body)
-    _, (qs, qds) = jax.lax.scan(body, (q0, qd0), (taus, f_ext if per_step else None))
+    start = None if contacts is None else jnp.asarray(contacts.active, bool)
+    _, (qs, qds) = jax.lax.scan(body, (q0, qd0, start),
+                                (taus, f_ext if per_step else None, schedule))
     return jnp.concatenate([q0[None], qs]), jnp.concatenate([qd0[None], qds])
 
 

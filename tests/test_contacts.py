@@ -245,3 +245,45 @@ def test_implicit_derivatives_equal_autodiff_through_the_solve():
     g_ref = jax.grad(loss(C._constrained), argnums=range(6))(*args)
     for a, b in zip(g_ours, g_ref):
         np.testing.assert_allclose(a, b, rtol=1e-8, atol=1e-8 * float(jnp.max(jnp.abs(b))))
+
+
+def test_rollout_holds_contacts_and_impacts_at_activation():
+    """Solo12 with all four feet held (Baumgarte), feet at rest at the start: a rollout keeps
+    them where they were held; with a schedule, a foot that becomes active stops
+    (its velocity is zero after the impact) and the step equals ``step`` by hand."""
+    model, _, _ = _setup("solo12")
+    feet = ("FL_FOOT", "FR_FOOT", "HL_FOOT", "HR_FOOT")
+    q0, qd0, _ = _state(model, 13)
+    qd0 = 0.3 * qd0
+    cs = C.contacts(model, feet, 3, kp=100.0, kd=20.0, q=q0)
+    T, dt = 50, 1e-3
+    taus = jnp.zeros((T, model.nv))
+    method = "semi_implicit_euler_explicit_damping"
+    held0 = C.impulse_dynamics(model, q0, qd0, cs)[0]  # feet at rest to start
+    qs, qds = jaxdyn.rollout(model, q0, held0, taus, dt, method, contacts=cs)
+    drift = max(float(jnp.linalg.norm(C.target_placement(model, qs[-1], f)[1]
+                                      - C.target_placement(model, q0, f)[1])) for f in feet)
+    assert drift < 1e-3, drift
+    # schedule: FL held from step 10 on; the others never
+    schedule = jnp.zeros((T, 4), bool).at[10:, 0].set(True)
+    off = cs.replace(active=jnp.zeros(4, bool))
+    qs, qds = jaxdyn.rollout(model, q0, qd0, taus, dt, method, contacts=off,
+                             schedule=schedule)
+    q10, qd10 = qs[10], qds[10]
+    qd_hit = C.impulse_dynamics(model, q10, qd10, cs.replace(active=schedule[10]))[0]
+    v_foot = jaxdyn.frame_velocity(model, q10, qd_hit, "FL_FOOT")[3:]
+    np.testing.assert_allclose(v_foot, 0.0, atol=1e-10)
+    q11, qd11 = jaxdyn.step(model, q10, qd_hit, taus[10], dt, method,
+                            contacts=cs.replace(active=schedule[10]))
+    np.testing.assert_allclose(qs[11], q11, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(qds[11], qd11, rtol=1e-12, atol=1e-12)
+    # before step 10 it is the free rollout
+    free, _ = jaxdyn.rollout(model, q0, qd0, taus[:10], dt, method)
+    np.testing.assert_allclose(qs[:11], free, rtol=1e-12, atol=1e-12)
+    # gradients flow through the contact rollout
+    g = jax.grad(lambda tau: jnp.sum(jaxdyn.rollout(model, q0, qd0, tau, dt, method,
+                                                    contacts=off, schedule=schedule)[0][-1]))(
+        taus)
+    assert np.all(np.isfinite(g)) and float(jnp.abs(g).max()) > 0
+    with pytest.raises(ValueError, match="explicit damping"):
+        jaxdyn.rollout(model, q0, qd0, taus, dt, contacts=cs)
