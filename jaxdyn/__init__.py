@@ -4,7 +4,7 @@ Every kernel takes a ``Model`` and the arrays of ONE configuration, is ``jit``-,
 ``grad``-able, and never mutates anything. Conventions are stated in ``jaxdyn.spatial``.
 """
 
-from . import centroidal, contacts, coupling, parallel, robots, spatial
+from . import centroidal, contacts, cores, coupling, parallel, robots, spatial
 from .batching import chunked, map_batched
 from .builder import ModelBuilder, ModelError
 from .model import UnknownNameError
@@ -19,7 +19,7 @@ from .centroidal import (
     total_mass,
 )
 from .checks import checked
-from .parallel import use_cpu_cores
+from .cores import use_cpu_cores
 from .coriolis import coriolis_matrix
 from .coriolis import mass_matrix_time_derivative
 from .derivatives import forward_dynamics_derivatives
@@ -83,6 +83,7 @@ __all__ = [
     "center_of_mass_velocity",
     "centroidal",
     "contacts",
+    "cores",
     "centroidal_inertia",
     "centroidal_momentum",
     "centroidal_momentum_matrix",

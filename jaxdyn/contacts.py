@@ -41,10 +41,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import compute, linalg, spatial
+from .cores import dense_tangent
 from .dynamics import forward_dynamics, inverse_dynamics, mass_matrix
 from .jacobians import _resolve, _target_motion, frame_jacobian
 from .model import Model
-from .parallel import dense_tangent
 
 __all__ = ["Contacts", "contacts", "contact_jacobian", "contact_drift",
            "constrained_forward_dynamics", "impulse_dynamics", "kkt_inverse"]

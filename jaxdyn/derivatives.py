@@ -24,7 +24,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from . import compute, kernels, linalg, parallel
+from . import compute, cores, kernels, linalg
 from .checks import check_external_forces, check_state
 from .dynamics import forward_dynamics, free_armature_forces, mass_matrix, rigid_body_forces
 from .joints import integrate_configuration
@@ -52,7 +52,7 @@ def _rnea_partials_autodiff(model: Model, q, qd, qdd, f_ext):
 
 
 @jax.jit
-@parallel.spread_batch
+@cores.spread_batch
 @compute.scoped
 def inverse_dynamics_derivatives(model: Model, q, qd, qdd, f_ext=None):
     """Partial derivatives of ``tau = inverse_dynamics(model, q, qd, qdd, f_ext)``.
@@ -69,7 +69,7 @@ def inverse_dynamics_derivatives(model: Model, q, qd, qdd, f_ext=None):
 
 
 @jax.jit
-@parallel.spread_batch
+@cores.spread_batch
 @compute.scoped
 def forward_dynamics_derivatives(model: Model, q, qd, tau, f_ext=None):
     """Partial derivatives of ``qdd = forward_dynamics(model, q, qd, tau, f_ext)``.

@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import compute, kernels, linalg, parallel, spatial, tree
+from . import compute, cores, kernels, linalg, spatial, tree
 from .checks import check_external_forces, check_state
 from .joints import free_joints, motion_subspaces
 from .kinematics import (
@@ -117,7 +117,7 @@ def rnea_general(model: Model, q, qd, qdd, f_ext=None, gravity=None):
 
 
 @jax.jit
-@parallel.spread_batch
+@cores.spread_batch
 @compute.scoped
 def inverse_dynamics(model: Model, q, qd, qdd, f_ext=None):
     """Joint forces that produce ``qdd``: ``tau = M(q) qdd + h(q, qd) - J^T f_ext`` (RNEA).
@@ -154,7 +154,7 @@ def _chain_inverse_dynamics(model: Model, q, qd, qdd, f_ext):
 
 
 @jax.jit
-@parallel.spread_batch
+@cores.spread_batch
 @compute.scoped
 def bias_forces(model: Model, q, qd, f_ext=None):
     """``h(q, qd) = c(q, qd) + g(q)`` (nv,) (minus ``J^T f_ext`` if given): MuJoCo's
@@ -167,7 +167,7 @@ def bias_forces(model: Model, q, qd, f_ext=None):
 
 
 @jax.jit
-@parallel.spread_batch
+@cores.spread_batch
 @compute.scoped
 def gravity_forces(model: Model, q):
     """``g(q)`` (nv,): the joint forces that hold the robot still against gravity."""
@@ -178,7 +178,7 @@ def gravity_forces(model: Model, q):
 
 
 @jax.jit
-@parallel.spread_batch
+@cores.spread_batch
 @compute.scoped
 def coriolis_forces(model: Model, q, qd):
     """``c(q, qd)`` (nv,): Coriolis and centripetal forces, quadratic in ``qd``."""
@@ -197,7 +197,7 @@ def joint_damping_forces(model: Model, qd):
 
 
 @jax.jit
-@parallel.spread_batch
+@cores.spread_batch
 @compute.scoped
 def mass_matrix(model: Model, q):
     """Joint-space mass matrix ``M(q)`` (nv, nv), symmetric positive definite, armature on
@@ -240,7 +240,7 @@ def mass_matrix_general(model: Model, q):
 
 
 @jax.jit
-@parallel.spread_batch
+@cores.spread_batch
 @compute.scoped
 def forward_dynamics(model: Model, q, qd, tau, f_ext=None):
     """Joint accelerations ``qdd = M^-1 (tau + J^T f_ext - h)`` by the articulated-body

@@ -5,13 +5,13 @@
 (``lapack_spotrf_ffi``, ``lapack_strsm_ffi``), whose batched form splits the batch over
 XLA's intra-op thread pool and blocks until it is done (``jax::ParallelBatchMap``, jaxlib
 0.10.2). When every CPU device runs such a call at once (a batch spread over the cores:
-``jaxdyn.parallel.use_cpu_cores``), every pool thread waits and the process hangs
+``jaxdyn.use_cpu_cores``), every pool thread waits and the process hangs
 (reproduced on a 2-core machine with two devices: docs/notes/cpu-speed.md). ``cholesky`` and
 ``cho_solve`` write the same algorithms as elementwise loops over the matrix's columns, so
 XLA compiles them like the rest of a kernel, on any backend and any number of devices. On one
 device LAPACK is faster (this 2-core Xeon, float32, B = 4096, 3n right-hand sides: n = 7
 1.5 against 3.1 µs per solve, n = 38 53 against 78 µs), so ``spd_solve`` takes LAPACK
-unless the batch may be spread over several CPU devices (``jaxdyn.parallel.spread_devices``).
+unless the batch may be spread over several CPU devices (``jaxdyn.cores.spread_devices``).
 
 All take one matrix (batch with ``jax.vmap``); a matrix that is not positive definite gives
 NaN, as LAPACK's factor does in JAX.
@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 
-from . import parallel
+from . import cores
 
 
 def cholesky(A):
@@ -69,6 +69,6 @@ def spd_solve(A, b):
     """``A^-1 b`` for A (n, n) symmetric positive definite, b (n,) or (n, m): by LAPACK
     (``jax.scipy.linalg.cho_solve``), or by ``cholesky``/``cho_solve`` where the computation
     may run on several CPU devices at once (module notes)."""
-    if parallel.spread_devices() is None:
+    if cores.spread_devices() is None:
         return jsl.cho_solve(jsl.cho_factor(A), b)
     return cho_solve(cholesky(A), b)

@@ -31,8 +31,8 @@ import jax
 import jax.numpy as jnp
 
 from .. import soa
+from ..cores import dense_tangent
 from ..model import FREE, PRISMATIC, Model
-from ..parallel import dense_tangent
 from . import chain
 
 IMPLS = ("pallas", "xla")
