@@ -40,10 +40,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import compute, linalg, spatial
+from . import compute, linalg, spatial, tree
+from .checks import check_state
 from .cores import dense_tangent
-from .dynamics import forward_dynamics, inverse_dynamics, mass_matrix
-from .jacobians import _resolve, _target_motion, frame_jacobian
+from .dynamics import body_motion, forward_dynamics, inverse_dynamics, mass_matrix
+from .jacobians import _express, _resolve, _target_motion, _target_pose
+from .kinematics import dof_axes, parent_transforms, world_transforms
 from .model import Model
 
 __all__ = ["Contacts", "contacts", "contact_jacobian", "contact_drift",
@@ -105,7 +107,8 @@ def contacts(model: Model, targets, types=3, references="local_world_aligned", k
         active: bool or (nc,) bools.
     Raises:
         UnknownNameError: a target is not a body or frame of the model.
-        ValueError: a type or reference is not one of ``TYPES`` / ``REFERENCES``.
+        ValueError: a type or reference is not one of ``TYPES`` / ``REFERENCES``; a target is
+            fixed to the world.
     """
     targets = (targets,) if isinstance(targets, str) else tuple(targets)
     if not targets:
@@ -121,7 +124,8 @@ def contacts(model: Model, targets, types=3, references="local_world_aligned", k
             if v not in allowed:
                 raise ValueError(f"contacts: {name[:-1]} {v!r} is not one of {allowed}")
     for t in targets:
-        _resolve(model, t)  # UnknownNameError with close matches
+        if _resolve(model, t)[0] < 0:  # UnknownNameError with close matches
+            raise ValueError(f"contacts: target {t!r} is fixed to the world: it cannot move")
     dtype = model.dtype
     if q is None:
         from .joints import neutral_configuration
@@ -171,19 +175,29 @@ def _log6(R, p):
     return jnp.concatenate([w, v])
 
 
-def _one_contact(model, q, qd, contacts, k):
-    """(J (d, nv), gamma (d,)) of contact k (module notes)."""
+def _one_contact(model, contacts, k, Xw, v, a, J_world):
+    """(J (d, nv), gamma (d,)) of contact k (module notes) from the world transforms ``Xw``,
+    the body twists ``v`` and accelerations ``a`` at ``qdd = 0`` and the dof axes ``J_world``
+    (nv, 6) in the world, all computed once for every contact."""
     target, d, ref = contacts.targets[k], contacts.types[k], contacts.references[k]
-    zero = jnp.zeros_like(qd)
-    V, A, (R, p) = _target_motion(model, q, qd, zero, target, None)  # target frame
-    J = frame_jacobian(model, q, target, None, ref)
-    w, v = V[:3], V[3:]
-    Rd, pd = contacts.rotation[k].astype(R.dtype), contacts.translation[k].astype(R.dtype)
+    b, (R, p), X_bt = _target_pose(model, Xw, target, None)
+    dtype = Xw[0].dtype
+    if b < 0:
+        raise ValueError(f"contact target {target!r} is fixed to the world: it cannot move")
+    # the target frame's twist and spatial acceleration, in its own coordinates
+    V = spatial.motion_to_child(X_bt, v[b])
+    A = spatial.motion_to_child(X_bt, a[b])
+    moves = jnp.asarray(tree.dof_support(model)[:, b])[:, None]
+    J_local = jax.vmap(spatial.motion_to_child, in_axes=(None, 0))(
+        (R, p), jnp.where(moves, J_world, 0.0))
+    J = jax.vmap(_express, in_axes=(0, None, None, None))(J_local, R, (R, p), ref).T
+    w, lin = V[:3], V[3:]
+    Rd, pd = contacts.rotation[k].astype(dtype), contacts.translation[k].astype(dtype)
     R_rel, p_rel = spatial.transpose(R) @ Rd, spatial.matvec(spatial.transpose(R), pd - p)
-    kp, kd = contacts.kp[k].astype(R.dtype), contacts.kd[k].astype(R.dtype)
+    kp, kd = contacts.kp[k].astype(dtype), contacts.kd[k].astype(dtype)
     if d == 3:
-        drift = A[3:] + spatial.cross(w, v)                  # classical, target frame
-        correction = kp * p_rel - kd * v                     # -kp e - kd edot, e = -p_rel
+        drift = A[3:] + spatial.cross(w, lin)                # classical, target frame
+        correction = kp * p_rel - kd * lin                   # -kp e - kd edot, e = -p_rel
         out = drift - correction
         if ref == "local_world_aligned":
             out = spatial.matvec(R, out)
@@ -196,7 +210,14 @@ def _one_contact(model, q, qd, contacts, k):
 
 
 def _stacked(model, q, qd, contacts):
-    parts = [_one_contact(model, q, qd, contacts, k) for k in range(len(contacts.targets))]
+    """(Jc (m, nv), gamma (m,)): one kinematics and one velocity pass for every contact."""
+    q, qd = check_state(model, q=q, qd=qd)
+    Xw = world_transforms(model, parent_transforms(model, q))
+    dtype = Xw[0].dtype
+    _, _, v, a = body_motion(model, q, qd, jnp.zeros_like(qd), gravity=jnp.zeros(3, dtype))
+    J_world = dof_axes(model, Xw)
+    parts = [_one_contact(model, contacts, k, Xw, v, a, J_world)
+             for k in range(len(contacts.targets))]
     return jnp.concatenate([J for J, _ in parts]), jnp.concatenate([g for _, g in parts])
 
 
