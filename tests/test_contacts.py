@@ -19,8 +19,12 @@ from models import get, pinocchio_model  # noqa: E402
 from reference import PinocchioMap  # noqa: E402
 
 #: (robot, contact targets): a floating base on its feet, a fixed base holding its hand.
-CASES = {"solo12": ("FL_FOOT", "HR_FOOT"), "panda_urdf": ("panda_hand",)}
+CASES = {"solo12": ("FL_FOOT", "HR_FOOT"), "panda_urdf": ("panda_hand",),
+         "talos_reduced": ("left_sole_link", "right_sole_link")}
 KINDS = [(3, "local_world_aligned"), (3, "local"), (6, "local"), (6, "local_world_aligned")]
+#: every kind on Solo12 and the Panda; Talos (38 dof) standing on both soles, 6-D only
+PAIRS = [(r, k) for r in ("solo12", "panda_urdf") for k in KINDS] + [
+    ("talos_reduced", k) for k in KINDS if k[0] == 6]
 RTOL = 1e-9
 
 
@@ -73,8 +77,7 @@ def _pin_contacts(pm, targets, types, refs, kp, kd, held):
     return models
 
 
-@pytest.mark.parametrize("robot", list(CASES))
-@pytest.mark.parametrize("kind", KINDS, ids=[f"{d}d-{r}" for d, r in KINDS])
+@pytest.mark.parametrize("robot,kind", PAIRS, ids=[f"{r}-{d}d-{f}" for r, (d, f) in PAIRS])
 def test_constrained_forward_dynamics_matches_pinocchio(robot, kind):
     model, pm, pmap = _setup(robot)
     d, ref = kind
@@ -104,7 +107,7 @@ def test_constrained_forward_dynamics_matches_pinocchio(robot, kind):
         assert err_a <= RTOL and err_l <= RTOL, (robot, kind, seed, err_a, err_l)
 
 
-@pytest.mark.parametrize("robot", list(CASES))
+@pytest.mark.parametrize("robot", ["solo12", "panda_urdf"])
 def test_identities_and_inactive_contacts(robot):
     model, _, _ = _setup(robot)
     targets = CASES[robot]
@@ -150,7 +153,7 @@ def _pin_jacobian(pm, pmap, q, targets, types, refs):
     return np.concatenate(rows)
 
 
-@pytest.mark.parametrize("robot", list(CASES))
+@pytest.mark.parametrize("robot", ["solo12", "panda_urdf"])
 def test_jacobian_impulse_and_kkt_inverse_match_pinocchio(robot):
     model, pm, pmap = _setup(robot)
     targets = CASES[robot]
