@@ -44,6 +44,8 @@ from .inertial import with_inertial_parameters
 from .jacobians import frame_acceleration
 from .jacobians import frame_jacobian
 from .jacobians import frame_velocity
+from .jacobians import frame_velocity_derivatives
+from .jacobians import frame_acceleration_derivatives
 from .jacobians import jacobian_dot_times_qd
 from .jacobians import point_jacobian
 from .integrators import euler_torques
@@ -117,6 +119,8 @@ __all__ = [
     "frame_jacobian",
     "frame_poses",
     "frame_velocity",
+    "frame_velocity_derivatives",
+    "frame_acceleration_derivatives",
     "from_log_cholesky",
     "from_mujoco",
     "gravity_forces",

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 from . import compute, spatial, tree
 from .checks import check_state
 from .dynamics import body_motion
+from .joints import integrate_configuration
 from .kinematics import dof_axes, parent_transforms, world_transforms
 from .model import Model, unknown_name
 
@@ -152,3 +153,41 @@ def jacobian_dot_times_qd(model: Model, q, qd, target: str, offset=None,
     return frame_acceleration(model, q, qd, zero, target, offset, reference)
 
 
+
+
+def _in_tangent(model, q, fn):
+    """``dq -> fn(q (+) dq)`` for derivatives in the tangent space of ``q`` (as Pinocchio's)."""
+    return lambda dq, *rest: fn(integrate_configuration(model, q, dq, 1.0), *rest)
+
+
+@functools.partial(jax.jit, static_argnames=("target", "reference"))
+@compute.scoped
+def frame_velocity_derivatives(model: Model, q, qd, target: str, offset=None,
+                               reference: str = "local_world_aligned"):
+    """``(dV/dq, dV/dqd)``, each (6, nv), of ``frame_velocity`` (``dq`` in the tangent space of
+    ``q``; ``dV/dqd`` is the frame Jacobian): Pinocchio's ``getFrameVelocityDerivatives``
+    (rows ``[angular; linear]`` here, ``[linear; angular]`` there). For
+    ``"local_world_aligned"`` Pinocchio's ``dV/dq`` is the world one moved to the frame's
+    origin, leaving out the origin's own motion: this one, the derivative of
+    ``frame_velocity``, adds ``w x dp/dq`` to its linear rows (tests/test_frame_derivatives.py)."""
+    _check_reference(reference)
+    q, qd = check_state(model, q=q, qd=qd)
+    V = _in_tangent(model, q, lambda q, qd: frame_velocity(model, q, qd, target, offset,
+                                                           reference))
+    return jax.jacfwd(V, argnums=(0, 1))(jnp.zeros_like(qd), qd)
+
+
+@functools.partial(jax.jit, static_argnames=("target", "reference"))
+@compute.scoped
+def frame_acceleration_derivatives(model: Model, q, qd, qdd, target: str, offset=None,
+                                   reference: str = "local_world_aligned"):
+    """``(dA/dq, dA/dqd, dA/dqdd)``, each (6, nv), of ``frame_acceleration`` (``dq`` in the
+    tangent space of ``q``). For ``"local"`` and ``"world"`` this is Pinocchio's
+    ``getFrameAccelerationDerivatives``; for ``"local_world_aligned"`` jaxdyn's acceleration
+    is the derivative of the world-aligned twist (its linear part the classical acceleration),
+    Pinocchio's the spatial acceleration with world axes, so the two differ there."""
+    _check_reference(reference)
+    q, qd, qdd = check_state(model, q=q, qd=qd, qdd=qdd)
+    A = _in_tangent(model, q, lambda q, qd, qdd: frame_acceleration(model, q, qd, qdd, target,
+                                                                    offset, reference))
+    return jax.jacfwd(A, argnums=(0, 1, 2))(jnp.zeros_like(qd), qd, qdd)
