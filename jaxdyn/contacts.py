@@ -43,13 +43,16 @@ import numpy as np
 from . import compute, linalg, spatial, tree
 from .checks import check_state
 from .cores import dense_tangent
+from .derivatives import _rnea_partials
 from .dynamics import body_motion, forward_dynamics, inverse_dynamics, mass_matrix
 from .jacobians import _express, _resolve, _target_motion, _target_pose
+from .joints import integrate_configuration
 from .kinematics import dof_axes, parent_transforms, world_transforms
 from .model import Model
 
 __all__ = ["Contacts", "contacts", "contact_jacobian", "contact_drift",
-           "constrained_forward_dynamics", "impulse_dynamics", "kkt_inverse"]
+           "constrained_forward_dynamics", "constrained_forward_dynamics_derivatives",
+           "impulse_dynamics", "impulse_dynamics_derivatives", "kkt_inverse"]
 
 TYPES = (3, 6)
 REFERENCES = ("local", "local_world_aligned")
@@ -321,6 +324,98 @@ def impulse_dynamics(model: Model, q, qd_minus, contacts: Contacts, restitution=
     rhs = jnp.where(rows, -(1.0 + restitution) * (J @ qd_minus), 0.0)
     impulse = linalg.spd_solve(delassus(J @ Minv_Jt), rhs)
     return qd_minus + Minv_Jt @ impulse, impulse
+
+
+def _contact_partials(model, q, qd, contacts, rows, force, velocity, acceleration=None):
+    """d/dq (tangent) of ``Jc^T force`` (nv, nv) and of the active rows of ``Jc velocity`` (+
+    ``gamma(q, qd)`` when ``acceleration`` is set: ``velocity`` is then ``qdd``) (m, nv), and
+    the latter's d/dqd (m, nv): one forward-mode pass through the contact kinematics."""
+
+    def terms(dq, qd):
+        J, gamma = _stacked(model, integrate_configuration(model, q, dq, 1.0), qd, contacts)
+        J = jnp.where(rows[:, None], J, 0.0)
+        rate = J @ velocity + (jnp.where(rows, gamma, 0.0) if acceleration else 0.0)
+        return J.T @ force, rate
+
+    (dJtf_dq, _), (drate_dq, drate_dqd) = jax.jacfwd(terms, argnums=(0, 1))(
+        jnp.zeros_like(qd), qd)
+    return dJtf_dq, drate_dq, drate_dqd
+
+
+def _kkt_solve(M, J, rows, delassus, r1, r2):
+    """``(dx (nv, k), dlam (m, k))`` solving ``[[M, -Jc^T], [Jc, damping]] [dx; dlam] =
+    -[r1; r2]`` on the active rows (inactive: ``dlam = 0``), one factor of M and of the
+    Delassus matrix."""
+    m = J.shape[0]
+    both = linalg.spd_solve(M, jnp.concatenate([J.T, -r1], axis=1))
+    Minv_Jt, Minv_r1 = both[:, :m], both[:, m:]
+    dlam = linalg.spd_solve(delassus(J @ Minv_Jt),
+                            jnp.where(rows[:, None], -r2 - J @ Minv_r1, 0.0))
+    return Minv_r1 + Minv_Jt @ dlam, dlam
+
+
+@jax.jit
+@compute.scoped
+def constrained_forward_dynamics_derivatives(model: Model, q, qd, tau, contacts: Contacts,
+                                             damping=0.0):
+    """Partial derivatives of ``(qdd, lam) = constrained_forward_dynamics(model, q, qd, tau,
+    contacts, damping)`` (Pinocchio's ``computeConstraintDynamicsDerivatives``).
+
+    Returns:
+        ``(dqdd_dq, dqdd_dqd, dqdd_dtau)``, each (nv, nv), and ``(dlam_dq, dlam_dqd,
+        dlam_dtau)``, each (m, nv) (zero rows for inactive contacts), as one 6-tuple in
+        Pinocchio's order; ``d/dq`` in the tangent space of ``q`` (``jaxdyn.derivatives``).
+
+    The implicit function theorem on ``ID(q, qd, qdd) - tau - Jc^T lam = 0`` and
+    ``Jc qdd + gamma + damping lam = 0``: the RNEA's analytical derivatives
+    (``computeRNEADerivatives``), forward mode of the contact kinematics for
+    ``d(Jc^T lam)/dq`` and ``d(Jc qdd + gamma)/d(q, qd)``, and one KKT solve with the factors
+    of M and of the Delassus matrix for all ``3 nv`` columns."""
+    q, qd, tau = check_state(model, q=q, qd=qd, tau=tau)
+    qdd, lam = _constrained(model, q, qd, tau, contacts, damping)
+    dID_dq, dID_dqd, M = _rnea_partials(model, q, qd, qdd, None)
+    J = contact_jacobian(model, q, contacts)
+    J, rows, delassus = _masked(contacts, J, damping)
+    dJtl_dq, dacc_dq, dacc_dqd = _contact_partials(model, q, qd, contacts, rows, lam, qdd,
+                                                   acceleration=True)
+    nv, m = model.nv, J.shape[0]
+    eye = jnp.eye(nv, dtype=M.dtype)
+    r1 = jnp.concatenate([dID_dq - dJtl_dq, dID_dqd, -eye], axis=1)
+    r2 = jnp.concatenate([dacc_dq, dacc_dqd, jnp.zeros((m, nv), M.dtype)], axis=1)
+    dqdd, dlam = _kkt_solve(M, J, rows, delassus, r1, r2)
+    return (dqdd[:, :nv], dqdd[:, nv:2 * nv], dqdd[:, 2 * nv:],
+            dlam[:, :nv], dlam[:, nv:2 * nv], dlam[:, 2 * nv:])
+
+
+@jax.jit
+@compute.scoped
+def impulse_dynamics_derivatives(model: Model, q, qd_minus, contacts: Contacts,
+                                 restitution=0.0, damping=0.0):
+    """Partial derivatives of ``(qd_plus, impulse) = impulse_dynamics(model, q, qd_minus,
+    contacts, restitution, damping)`` (Pinocchio's ``computeImpulseDynamicsDerivatives``).
+
+    Returns:
+        ``(dqd_plus_dq, dqd_plus_dqd_minus)``, each (nv, nv), and ``(dimpulse_dq,
+        dimpulse_dqd_minus)``, each (m, nv), as one 4-tuple; ``d/dq`` in the tangent space.
+
+    The implicit function theorem on ``M(q) (qd_plus - qd_minus) - Jc^T impulse = 0`` and
+    ``Jc (qd_plus + restitution qd_minus) + damping impulse = 0``: ``d(M dv)/dq`` is the
+    RNEA's analytical derivative at zero velocity and gravity (acceleration ``dv``), then one
+    KKT solve for all ``2 nv`` columns."""
+    q, qd_minus = check_state(model, q=q, qd=qd_minus)
+    qd_plus, impulse = impulse_dynamics(model, q, qd_minus, contacts, restitution, damping)
+    weightless = model.replace(gravity=jnp.zeros_like(model.gravity))
+    zero = jnp.zeros_like(qd_minus)
+    dMdv_dq, _, M = _rnea_partials(weightless, q, zero, qd_plus - qd_minus, None)
+    J = contact_jacobian(model, q, contacts)
+    J, rows, delassus = _masked(contacts, J, damping)
+    dJti_dq, dvel_dq, _ = _contact_partials(model, q, qd_minus, contacts, rows, impulse,
+                                            qd_plus + restitution * qd_minus)
+    r1 = jnp.concatenate([dMdv_dq - dJti_dq, -M], axis=1)
+    r2 = jnp.concatenate([dvel_dq, restitution * J], axis=1)
+    dv, dimpulse = _kkt_solve(M, J, rows, delassus, r1, r2)
+    nv = model.nv
+    return dv[:, :nv], dv[:, nv:], dimpulse[:, :nv], dimpulse[:, nv:]
 
 
 @jax.jit

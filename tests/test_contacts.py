@@ -107,6 +107,84 @@ def test_constrained_forward_dynamics_matches_pinocchio(robot, kind):
         assert err_a <= RTOL and err_l <= RTOL, (robot, kind, seed, err_a, err_l)
 
 
+def _pin_solver(pm, cms):
+    cds = pin.StdVec_RigidConstraintData()
+    for cm in cms:
+        cds.append(cm.createData())
+    data = pm.createData()
+    pin.initConstraintDynamics(pm, data, cms, cds)
+    return data, cds, pin.ProximalSettings(1e-14, 0.0, 1)
+
+
+def _central_dq(pm, qp, f, h=1e-6):
+    """Central differences of ``f(q)`` (a tuple of arrays) along Pinocchio's tangent space."""
+    cols = []
+    for k in range(pm.nv):
+        e = np.zeros(pm.nv)
+        e[k] = h
+        plus, minus = f(pin.integrate(pm, qp, e)), f(pin.integrate(pm, qp, -e))
+        cols.append([(a - b) / (2 * h) for a, b in zip(plus, minus)])
+    return [np.stack(c, axis=1) for c in zip(*cols)]
+
+
+def _rel(ours, ref):
+    return np.max(np.abs(np.asarray(ours) - ref)) / max(1.0, np.max(np.abs(ref)))
+
+
+#: each kind once, on both bases (every pair compiles two derivative programs)
+DERIVATIVE_PAIRS = [("solo12", KINDS[0]), ("solo12", KINDS[2]), ("panda_urdf", KINDS[1]),
+                    ("panda_urdf", KINDS[3])]
+
+
+@pytest.mark.parametrize("robot,kind", DERIVATIVE_PAIRS,
+                         ids=[f"{r}-{d}d-{f}" for r, (d, f) in DERIVATIVE_PAIRS])
+def test_derivatives_match_pinocchio(robot, kind):
+    """constrained_forward_dynamics_derivatives against computeConstraintDynamicsDerivatives
+    and impulse_dynamics_derivatives against computeImpulseDynamicsDerivatives (whose
+    ``ddq_dv`` is the velocity jump's, d qd_plus / d qd_minus - 1), to 1e-9. One exception,
+    Pinocchio's: with a 6-D LOCAL_WORLD_ALIGNED contact and Kp != 0 its d/dq differs from the
+    central differences of its own constraintDynamics (by 0.4-9 %, 4.1.0; exact with Kp = 0),
+    so there d/dq is checked against those differences (to 1e-6)."""
+    model, pm, pmap = _setup(robot)
+    d, ref = kind
+    targets = CASES[robot]
+    kp, kd = 7.0, 3.0
+    q, qd, tau = _state(model, 4)
+    cs = C.contacts(model, targets, d, ref, kp=kp, kd=kd, q=_held_at(model, q, targets, 4))
+    held = [(np.asarray(cs.rotation[k]), np.asarray(cs.translation[k]))
+            for k in range(len(targets))]
+    P, rows = pmap.P, _rows_to_pin(cs.types)
+    to_pin = lambda i, x: P @ np.asarray(x) @ P.T if i < 3 else np.asarray(x)[rows] @ P.T
+    qp, v, t = pmap.q(q), P @ np.asarray(qd), P @ np.asarray(tau)
+
+    cms = _pin_contacts(pm, targets, cs.types, cs.references, kp, kd, held)
+    data, cds, settings = _pin_solver(pm, cms)
+    pin.constraintDynamics(pm, data, qp, v, t, cms, cds, settings)
+    expected = [np.array(x) for x in pin.computeConstraintDynamicsDerivatives(
+        pm, data, cms, cds, settings)]
+    if (d, ref) == (6, "local_world_aligned"):
+        def f(qp):
+            a = pin.constraintDynamics(pm, data, qp, v, t, cms, cds, settings).copy()
+            return a, np.array(data.lambda_c)
+        expected[0], expected[3] = _central_dq(pm, qp, f)
+    ours = C.constrained_forward_dynamics_derivatives(model, q, qd, tau, cs)
+    tol = [1e-6 if (d, ref) == (6, "local_world_aligned") and i in (0, 3) else RTOL
+           for i in range(6)]
+    errors = [_rel(to_pin(i, x), e) for i, (x, e) in enumerate(zip(ours, expected))]
+    assert all(err <= tol_i for err, tol_i in zip(errors, tol)), (robot, kind, errors)
+
+    restitution = 0.5
+    cms = _pin_contacts(pm, targets, cs.types, cs.references, 0.0, 0.0, held)
+    data, cds, settings = _pin_solver(pm, cms)
+    pin.impulseDynamics(pm, data, qp, v, cms, cds, restitution, settings)
+    pin.computeImpulseDynamicsDerivatives(pm, data, cms, cds, restitution, settings)
+    expected = [data.ddq_dq, data.ddq_dv + np.eye(pm.nv), data.dlambda_dq, data.dlambda_dv]
+    ours = C.impulse_dynamics_derivatives(model, q, qd, cs, restitution)
+    errors = [_rel(to_pin(i if i < 2 else i + 1, x), np.asarray(e))
+              for i, (x, e) in enumerate(zip(ours, expected))]
+    assert max(errors) <= RTOL, (robot, kind, errors)
+
+
 @pytest.mark.parametrize("robot", ["solo12", "panda_urdf"])
 def test_identities_and_inactive_contacts(robot):
     model, _, _ = _setup(robot)
@@ -206,7 +284,10 @@ def test_derivatives_against_central_differences_and_float32():
     out32 = C.constrained_forward_dynamics(m32, q.astype(np.float32), qd.astype(np.float32),
                                            tau.astype(np.float32), cs32)
     out64 = C.constrained_forward_dynamics(model, q, qd, tau, cs)
-    for a, b in zip(out32, out64):
+    d32 = C.constrained_forward_dynamics_derivatives(
+        m32, q.astype(np.float32), qd.astype(np.float32), tau.astype(np.float32), cs32)
+    d64 = C.constrained_forward_dynamics_derivatives(model, q, qd, tau, cs)
+    for a, b in zip(out32 + d32, out64 + d64):
         assert a.dtype == np.float32
         np.testing.assert_allclose(a, b, rtol=2e-3, atol=2e-3 * float(jnp.max(jnp.abs(b))))
 
