@@ -22,13 +22,20 @@ Stacking the contacts' rows (3 or 6 each, in contact order; a 6-D contact's rows
 * ``constrained_forward_dynamics`` ``(qdd, lam)`` with ``M qdd + h = tau + Jc^T lam`` and the
   constraint: ``lam`` are the contact forces (wrenches ``[torque; force]`` for a frame)
   on the robot, in each contact's coordinates. ``damping`` adds ``damping * 1`` to the
-  Delassus matrix ``Jc M^-1 Jc^T`` (Pinocchio's ``forwardDynamics(..., damping)``): needed
-  when contacts are redundant (e.g. two 6-D contacts closing a loop), otherwise the solve
-  is singular and gives NaN (``jaxdyn.checked`` reports it).
+  Delassus matrix ``Jc M^-1 Jc^T`` (Pinocchio's ``forwardDynamics(..., damping)``).
+* ``constrained_forward_dynamics_derivatives`` and ``impulse_dynamics_derivatives``: their
+  partial derivatives as matrices, in Pinocchio's order (``computeConstraintDynamicsDerivatives``,
+  ``computeImpulseDynamicsDerivatives``).
 
-The solves are Cholesky factorisations (``jaxdyn.linalg``). The constrained dynamics'
+The Delassus solve is proximal (Pinocchio's ``ProximalSettings``): a few iterations
+``(D + mu) lam_(k+1) = rhs + mu lam_k`` with one Cholesky factor (``jaxdyn.linalg``) of
+``D + mu``, ``mu`` a small fraction of D's mean diagonal (``PROXIMAL``: 1e-9 and 4 iterations
+in float64, 1e-4 and 8 in float32). An invertible D gives ``D^-1 rhs`` to rounding; a singular
+one (redundant contacts: several contacts on one rigid body, a loop closed twice) gives the
+least-norm forces and the one ``qdd`` they determine, never NaN. The constrained dynamics'
 derivatives come from the implicit function theorem on its two residuals (see
-``constrained_forward_dynamics``); the other functions' are JAX's through every step.
+``constrained_forward_dynamics``), the impacts' likewise; the other functions' are JAX's
+through every step.
 """
 
 from __future__ import annotations
@@ -240,6 +247,28 @@ def contact_drift(model: Model, q, qd, contacts: Contacts):
     return _stacked(model, q, qd, contacts)[1]
 
 
+#: The proximal iterations of the Delassus solve, by dtype: the relative regularisation mu
+#: (of the mean diagonal) and the iteration count (module notes).
+PROXIMAL = {np.dtype(np.float32): (1e-4, 8), np.dtype(np.float64): (1e-9, 4)}
+
+
+def _delassus_solve(D, rhs):
+    """``lam`` with ``D lam = rhs`` for D (m, m) symmetric positive SEMI-definite, by proximal
+    iterations ``(D + mu) lam_(k+1) = rhs + mu lam_k`` from ``lam_0 = 0`` (Pinocchio's
+    ``ProximalSettings``): one Cholesky factor of ``D + mu``, which exists when D is singular
+    (redundant contacts), where they converge to the least-norm solution; otherwise to
+    ``D^-1 rhs``, each iteration shrinking the error by ``mu / (sigma + mu)`` for every
+    eigenvalue sigma of D. Linear in ``rhs``, so tangents take the same solve."""
+    mu_rel, iterations = PROXIMAL.get(np.dtype(D.dtype), PROXIMAL[np.dtype(np.float64)])
+    m = D.shape[0]
+    mu = mu_rel * jnp.trace(D) / m
+    F = linalg.spd_factor(D + mu * jnp.eye(m, dtype=D.dtype))
+    lam = linalg.factor_solve(F, rhs)
+    for _ in range(iterations - 1):
+        lam = linalg.factor_solve(F, rhs + mu * lam)
+    return lam
+
+
 def _masked(contacts, J, damping):
     """J with inactive rows zeroed, and a function D -> the Delassus matrix to factor."""
     rows = contacts.rows_active()
@@ -276,7 +305,7 @@ def _constrained(model, q, qd, tau, contacts, damping):
     M = mass_matrix(model, q)
     Minv_Jt = linalg.spd_solve(M, J.T)
     rhs = jnp.where(rows, -(gamma + J @ a0), 0.0)
-    lam = linalg.spd_solve(delassus(J @ Minv_Jt), rhs)
+    lam = _delassus_solve(delassus(J @ Minv_Jt), rhs)
     return a0 + Minv_Jt @ lam, lam
 
 
@@ -306,7 +335,7 @@ def _constrained_implicit_jvp(primals, tangents):
     M = mass_matrix(model, q)
     Minv_Jt = linalg.spd_solve(M, J.T)
     Minv_dr1 = linalg.spd_solve(M, -dr1)  # apart: the tangents' part must stay linear
-    dlam = linalg.spd_solve(delassus(J @ Minv_Jt), jnp.where(rows, -dr2 - J @ Minv_dr1, 0.0))
+    dlam = _delassus_solve(delassus(J @ Minv_Jt), jnp.where(rows, -dr2 - J @ Minv_dr1, 0.0))
     return (qdd, lam), (Minv_dr1 + Minv_Jt @ dlam, dlam)
 
 
@@ -322,7 +351,7 @@ def impulse_dynamics(model: Model, q, qd_minus, contacts: Contacts, restitution=
     M = mass_matrix(model, q)
     Minv_Jt = linalg.spd_solve(M, J.T)
     rhs = jnp.where(rows, -(1.0 + restitution) * (J @ qd_minus), 0.0)
-    impulse = linalg.spd_solve(delassus(J @ Minv_Jt), rhs)
+    impulse = _delassus_solve(delassus(J @ Minv_Jt), rhs)
     return qd_minus + Minv_Jt @ impulse, impulse
 
 
@@ -349,7 +378,7 @@ def _kkt_solve(M, J, rows, delassus, r1, r2):
     m = J.shape[0]
     both = linalg.spd_solve(M, jnp.concatenate([J.T, -r1], axis=1))
     Minv_Jt, Minv_r1 = both[:, :m], both[:, m:]
-    dlam = linalg.spd_solve(delassus(J @ Minv_Jt),
+    dlam = _delassus_solve(delassus(J @ Minv_Jt),
                             jnp.where(rows[:, None], -r2 - J @ Minv_r1, 0.0))
     return Minv_r1 + Minv_Jt @ dlam, dlam
 
@@ -429,7 +458,7 @@ def kkt_inverse(model: Model, q, contacts: Contacts, damping=0.0):
     M = mass_matrix(model, q)
     Minv = linalg.spd_solve(M, jnp.eye(model.nv, dtype=M.dtype))
     Minv_Jt = Minv @ J.T
-    Dinv = linalg.spd_solve(delassus(J @ Minv_Jt), jnp.eye(J.shape[0], dtype=M.dtype))
+    Dinv = _delassus_solve(delassus(J @ Minv_Jt), jnp.eye(J.shape[0], dtype=M.dtype))
     top_left = Minv - Minv_Jt @ Dinv @ Minv_Jt.T
     top_right = Minv_Jt @ Dinv
     return jnp.block([[top_left, top_right], [top_right.T, -Dinv]])

@@ -65,10 +65,21 @@ def cho_solve(L, b):
     return x[:, 0] if vector else x
 
 
+def spd_factor(A):
+    """A factor of A (n, n) symmetric positive definite, for ``factor_solve``: LAPACK's, or
+    ``cholesky`` where the computation may run on several CPU devices (as ``spd_solve``)."""
+    if cores.spread_devices() is None:
+        return jsl.cho_factor(A)
+    return cholesky(A)
+
+
+def factor_solve(F, b):
+    """``A^-1 b`` from ``F = spd_factor(A)``, b (n,) or (n, m)."""
+    return jsl.cho_solve(F, b) if isinstance(F, tuple) else cho_solve(F, b)
+
+
 def spd_solve(A, b):
     """``A^-1 b`` for A (n, n) symmetric positive definite, b (n,) or (n, m): by LAPACK
     (``jax.scipy.linalg.cho_solve``), or by ``cholesky``/``cho_solve`` where the computation
     may run on several CPU devices at once (module notes)."""
-    if cores.spread_devices() is None:
-        return jsl.cho_solve(jsl.cho_factor(A), b)
-    return cho_solve(cholesky(A), b)
+    return factor_solve(spd_factor(A), b)

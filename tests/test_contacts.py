@@ -292,6 +292,40 @@ def test_derivatives_against_central_differences_and_float32():
         np.testing.assert_allclose(a, b, rtol=2e-3, atol=2e-3 * float(jnp.max(jnp.abs(b))))
 
 
+def test_redundant_contacts_give_least_norm_forces():
+    """Two 6-D contacts on rigidly joined frames (the Panda's hand and flange: 12 rows of rank
+    6, a singular Delassus matrix) without damping: qdd equals Pinocchio's proximal
+    constraintDynamics, lam is the least-norm solution, float32 and the derivatives are
+    finite (no NaN)."""
+    model, pm, pmap = _setup("panda_urdf")
+    targets = ("panda_hand", "panda_link8")
+    q, qd, tau = _state(model, 3)
+    cs = C.contacts(model, targets, 6, "local")
+    qdd, lam = C.constrained_forward_dynamics(model, q, qd, tau, cs)
+    held = [(np.asarray(cs.rotation[k]), np.asarray(cs.translation[k])) for k in range(2)]
+    cms = _pin_contacts(pm, targets, cs.types, cs.references, 0.0, 0.0, held)
+    data, cds, _ = _pin_solver(pm, cms)
+    a = pin.constraintDynamics(pm, data, pmap.q(q), pmap.P @ np.asarray(qd),
+                               pmap.P @ np.asarray(tau), cms, cds,
+                               pin.ProximalSettings(1e-12, 1e-6, 1000))
+    assert _rel(pmap.P @ np.asarray(qdd), a) <= RTOL
+    J = np.asarray(C.contact_jacobian(model, q, cs))
+    M = np.asarray(jaxdyn.mass_matrix(model, q))
+    a0 = np.asarray(jaxdyn.forward_dynamics(model, q, qd, tau))
+    gamma = np.asarray(C.contact_drift(model, q, qd, cs))
+    assert np.linalg.matrix_rank(J) == 6
+    least_norm = np.linalg.pinv(J @ np.linalg.solve(M, J.T), rcond=1e-10) @ -(gamma + J @ a0)
+    np.testing.assert_allclose(lam, least_norm, rtol=1e-6, atol=1e-6 * np.abs(least_norm).max())
+    m32 = model.astype(np.float32)
+    cs32 = jax.tree_util.tree_map(lambda x: x.astype(np.float32) if x.dtype == np.float64
+                                  else x, cs)
+    qdd32, _ = C.constrained_forward_dynamics(m32, *(x.astype(np.float32) for x in (q, qd, tau)),
+                                              cs32)
+    np.testing.assert_allclose(qdd32, qdd, rtol=1e-4, atol=1e-4 * float(jnp.abs(qdd).max()))
+    for d in C.constrained_forward_dynamics_derivatives(model, q, qd, tau, cs):
+        assert bool(jnp.all(jnp.isfinite(d)))
+
+
 def test_bad_input_is_a_clear_error():
     model, _, _ = _setup("panda_urdf")
     with pytest.raises(jaxdyn.UnknownNameError, match="panda_hnd"):
