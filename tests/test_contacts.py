@@ -20,18 +20,32 @@ from reference import PinocchioMap  # noqa: E402
 
 #: (robot, contact targets): a floating base on its feet, a fixed base holding its hand.
 CASES = {"solo12": ("FL_FOOT", "HR_FOOT"), "panda_urdf": ("panda_hand",),
-         "talos_reduced": ("left_sole_link", "right_sole_link")}
+         "talos_reduced": ("left_sole_link", "right_sole_link"),
+         "anymal": ("LF_FOOT", "RF_FOOT", "LH_FOOT", "RH_FOOT"), "ur5": ("tool0",)}
 KINDS = [(3, "local_world_aligned"), (3, "local"), (6, "local"), (6, "local_world_aligned")]
-#: every kind on Solo12 and the Panda; Talos (38 dof) standing on both soles, 6-D only
+#: every kind on Solo12 and the Panda; Talos (38 dof) standing on both soles, 6-D only;
+#: ANYmal on its four feet and the UR5's tool, two kinds each
 PAIRS = [(r, k) for r in ("solo12", "panda_urdf") for k in KINDS] + [
-    ("talos_reduced", k) for k in KINDS if k[0] == 6]
+    ("talos_reduced", k) for k in KINDS if k[0] == 6] + [
+    ("anymal", KINDS[0]), ("anymal", KINDS[1]), ("ur5", KINDS[2]), ("ur5", KINDS[3])]
 RTOL = 1e-9
+
+
+#: robots of these checks only (not in the test registry's sweeps): file, floating base
+ERD_ONLY = {"anymal": ("anymal_b_simple_description/robots/anymal.urdf", True),
+            "ur5": ("ur_description/urdf/ur5_robot.urdf", False)}
 
 
 @functools.cache
 def _setup(robot):
-    model = get(robot, np.float64)
-    pm = pinocchio_model(robot)
+    if robot in ERD_ONLY:
+        path, floating = ERD_ONLY[robot]
+        path = jaxdyn.robots.example_robot_data_path(path)
+        model = jaxdyn.load_urdf(path, floating_base=floating, dtype=np.float64)
+        pm = (pin.buildModelFromUrdf(path, pin.JointModelFreeFlyer()) if floating
+              else pin.buildModelFromUrdf(path))
+    else:
+        model, pm = get(robot, np.float64), pinocchio_model(robot)
     return model, pm, PinocchioMap(model, pm)
 
 
