@@ -47,9 +47,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import compute, linalg, spatial, tree
+from . import compute, cores, linalg, spatial, tree
 from .checks import check_state
-from .cores import dense_tangent
 from .derivatives import _rnea_partials
 from .dynamics import body_motion, forward_dynamics, inverse_dynamics, mass_matrix
 from .jacobians import _express, _resolve, _target_motion, _target_pose
@@ -280,6 +279,7 @@ def _masked(contacts, J, damping):
 
 
 @jax.jit
+@cores.spread_batch
 @compute.scoped
 def constrained_forward_dynamics(model: Model, q, qd, tau, contacts: Contacts, damping=0.0):
     """``(qdd (nv,), lam (m,))`` with ``M qdd + h = tau + Jc^T lam`` and ``Jc qdd + gamma = 0``
@@ -318,7 +318,7 @@ def _constrained_implicit(model, q, qd, tau, contacts, damping):
 def _constrained_implicit_jvp(primals, tangents):
     model, q, qd, tau, contacts, damping = primals
     qdd, lam = _constrained(*primals)
-    dense = jax.tree_util.tree_map(dense_tangent, primals, tangents,
+    dense = jax.tree_util.tree_map(cores.dense_tangent, primals, tangents,
                                    is_leaf=lambda t: t is None)
 
     def residuals(model, q, qd, tau, contacts, damping):
@@ -340,6 +340,7 @@ def _constrained_implicit_jvp(primals, tangents):
 
 
 @jax.jit
+@cores.spread_batch
 @compute.scoped
 def impulse_dynamics(model: Model, q, qd_minus, contacts: Contacts, restitution=0.0,
                      damping=0.0):
@@ -384,6 +385,7 @@ def _kkt_solve(M, J, rows, delassus, r1, r2):
 
 
 @jax.jit
+@cores.spread_batch
 @compute.scoped
 def constrained_forward_dynamics_derivatives(model: Model, q, qd, tau, contacts: Contacts,
                                              damping=0.0):
@@ -417,6 +419,7 @@ def constrained_forward_dynamics_derivatives(model: Model, q, qd, tau, contacts:
 
 
 @jax.jit
+@cores.spread_batch
 @compute.scoped
 def impulse_dynamics_derivatives(model: Model, q, qd_minus, contacts: Contacts,
                                  restitution=0.0, damping=0.0):
@@ -448,6 +451,7 @@ def impulse_dynamics_derivatives(model: Model, q, qd_minus, contacts: Contacts,
 
 
 @jax.jit
+@cores.spread_batch
 @compute.scoped
 def kkt_inverse(model: Model, q, contacts: Contacts, damping=0.0):
     """Inverse (nv + m, nv + m) of the KKT matrix ``[[M, Jc^T], [Jc, -damping]]`` of the active

@@ -18,6 +18,8 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+from jaxdyn import contacts as C  # noqa: E402
+
 jax.config.update("jax_enable_x64", True)
 
 
@@ -34,6 +36,8 @@ def kernels_of(model):
             lambda q, qd, a: jnp.sum(jaxdyn.forward_dynamics(model, q, qd, a) ** 2), 1),
         "forward_dynamics_cholesky":
             lambda q, qd, a: jaxdyn.forward_dynamics_cholesky(model, q, qd, a),
+        "constrained_forward_dynamics": lambda q, qd, a: jnp.concatenate(
+            C.constrained_forward_dynamics(model, q, qd, a, C.contacts(model, "panda_link7"))),
     }
 
 

@@ -97,12 +97,13 @@ BITWISE = ("inverse_dynamics/float64", "bias_forces/float64", "batch_of_models")
 @pytest.mark.xdist_group("spread")
 def test_use_cpu_cores_spreads_batches():
     """``use_cpu_cores(2)``: a user's ``jit(vmap(kernel))`` runs on both devices, with the
-    one-device results (ID, FD, M, h, dFD, a gradient through FD, the Cholesky FD, a batch of
-    models; float64 and float32; an odd batch, padded); a batch below the threshold stays on
-    one device. And no hang (a LAPACK solve on both devices deadlocks here)."""
+    one-device results (ID, FD, M, h, dFD, a gradient through FD, the Cholesky FD, the
+    constrained FD, a batch of models; float64 and float32; an odd batch, padded); a batch
+    below the threshold stays on one device. And no hang (a LAPACK solve on both devices
+    deadlocks here)."""
     one, two = _spread(1), _spread(2)
     names = [k for k in one if not k.endswith("devices")]
-    assert len(names) == 11
+    assert len(names) == 12
     for name in names:
         assert int(one[f"{name}/devices"]) == 1, name
         assert int(two[f"{name}/devices"]) == 2, name
@@ -110,6 +111,8 @@ def test_use_cpu_cores_spreads_batches():
             np.testing.assert_array_equal(two[name], one[name], err_msg=name)
         else:
             rel = 1e-14 if "float32" not in name else 3e-7
+            if name.startswith("constrained"):  # LAPACK's solves against the plain ones,
+                rel = 1e-12                     # in near-singular states (lam ~ 1e5 N)
             scale = np.max(np.abs(one[name]))
             np.testing.assert_allclose(two[name], one[name], rtol=0, atol=rel * scale,
                                        err_msg=name)
