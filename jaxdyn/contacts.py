@@ -51,7 +51,7 @@ from . import compute, cores, linalg, spatial, tree
 from .checks import check_state
 from .derivatives import _rnea_partials
 from .dynamics import body_motion, forward_dynamics, inverse_dynamics, mass_matrix
-from .jacobians import _express, _resolve, _target_motion, _target_pose
+from .jacobians import _resolve, _target_motion, _target_pose
 from .joints import integrate_configuration
 from .kinematics import dof_axes, parent_transforms, world_transforms
 from .model import Model
@@ -70,15 +70,20 @@ def _static(**kw):
 
 @dataclass(frozen=True)
 class Contacts:
-    """``nc`` rigid contacts (module notes). Static: ``targets``, ``types``, ``references``;
-    arrays: ``kp``, ``kd`` (nc,), ``rotation`` (nc, 3, 3), ``translation`` (nc, 3), ``active``
-    (nc,) bool. Build with ``jaxdyn.contacts.contacts``."""
+    """``nc`` rigid contacts (module notes). Static: ``targets``, ``types``, ``references``,
+    ``others`` (the second frame of each, a body or frame name, or None for the world);
+    arrays: ``kp``, ``kd`` (nc,), ``offset`` (nc, 3) (the contact point in its target's
+    frame), ``rotation`` (nc, 3, 3), ``translation`` (nc, 3) (the placement it is held at, in
+    its ``other``'s frame: the world's for None), ``active`` (nc,) bool. Build with
+    ``jaxdyn.contacts.contacts``."""
 
     targets: tuple[str, ...] = _static()
     types: tuple[int, ...] = _static()
     references: tuple[str, ...] = _static()
+    others: tuple[str | None, ...] = _static(default=None)
     kp: jax.Array = None
     kd: jax.Array = None
+    offset: jax.Array = None
     rotation: jax.Array = None
     translation: jax.Array = None
     active: jax.Array = None
@@ -99,52 +104,76 @@ class Contacts:
 
 
 jax.tree_util.register_dataclass(
-    Contacts, data_fields=["kp", "kd", "rotation", "translation", "active"],
-    meta_fields=["targets", "types", "references"])
+    Contacts, data_fields=["kp", "kd", "offset", "rotation", "translation", "active"],
+    meta_fields=["targets", "types", "references", "others"])
 
 
 def contacts(model: Model, targets, types=3, references="local_world_aligned", kp=0.0,
-             kd=0.0, q=None, active=True) -> Contacts:
+             kd=0.0, q=None, active=True, others=None, offsets=None) -> Contacts:
     """A contact set on ``targets`` (body or frame names).
 
     Args:
         types: 3 (point) or 6 (frame), one for all or one per contact.
         references: ``"local"`` or ``"local_world_aligned"``, one for all or one per contact.
         kp, kd: Baumgarte gains (scalars or (nc,)); 0 holds only the acceleration.
-        q: (nq,) configuration whose target placements the contacts hold (for the
-            Baumgarte terms); default: the placement the targets have at ``q = neutral``.
+        q: (nq,) configuration whose placements the contacts hold (for the Baumgarte terms);
+            default: those at ``q = neutral``.
         active: bool or (nc,) bools.
+        others: what each contact holds its target against: None (the world; the default),
+            or a body or frame name (a loop closure: Pinocchio's ``joint2``), one for all or
+            one per contact.
+        offsets: (3,) or (nc, 3): the contact points in their targets' frames (default 0).
     Raises:
-        UnknownNameError: a target is not a body or frame of the model.
+        UnknownNameError: a target or other is not a body or frame of the model.
         ValueError: a type or reference is not one of ``TYPES`` / ``REFERENCES``; a target is
-            fixed to the world.
+            fixed to the world; lengths or shapes that do not match the targets.
     """
     targets = (targets,) if isinstance(targets, str) else tuple(targets)
     if not targets:
         raise ValueError("contacts: give at least one target")
     nc = len(targets)
-    per = lambda x: (x,) * nc if isinstance(x, (int, str)) else tuple(x)
-    types, references = per(types), per(references)
+    per = lambda x: (x,) * nc if isinstance(x, (int, str)) or x is None else tuple(x)
+    types, references, others = per(types), per(references), per(others)
     for name, values, allowed in (("types", types, TYPES), ("references", references,
-                                                            REFERENCES)):
+                                                            REFERENCES), ("others", others, None)):
         if len(values) != nc:
             raise ValueError(f"contacts: {len(values)} {name} for {nc} targets")
-        for v in values:
+        for v in values if allowed else ():
             if v not in allowed:
                 raise ValueError(f"contacts: {name[:-1]} {v!r} is not one of {allowed}")
     for t in targets:
         if _resolve(model, t)[0] < 0:  # UnknownNameError with close matches
             raise ValueError(f"contacts: target {t!r} is fixed to the world: it cannot move")
+    for o in others:
+        if o is not None:
+            _resolve(model, o)
     dtype = model.dtype
+    offsets = jnp.zeros(3, dtype) if offsets is None else jnp.asarray(offsets, dtype)
+    if offsets.shape not in ((3,), (nc, 3)):
+        raise ValueError(f"contacts: offsets must have shape (3,) or ({nc}, 3), got "
+                         f"{offsets.shape}")
+    offsets = jnp.broadcast_to(offsets, (nc, 3))
     if q is None:
         from .joints import neutral_configuration
         q = neutral_configuration(model)
-    poses = [target_placement(model, q, t) for t in targets]
+    Xw = world_transforms(model, parent_transforms(model, jnp.asarray(q, dtype)))
+    poses = [spatial.compose(spatial.inverse_transform(_frame_placement(model, Xw, o, None)),
+                             _frame_placement(model, Xw, t, offsets[k]))
+             for k, (t, o) in enumerate(zip(targets, others))]
     vec = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), (nc,))
-    return Contacts(targets, types, references, kp=vec(kp), kd=vec(kd),
-                    rotation=jnp.stack([R for R, _ in poses]),
+    return Contacts(targets, types, references, others, kp=vec(kp), kd=vec(kd),
+                    offset=offsets, rotation=jnp.stack([R for R, _ in poses]),
                     translation=jnp.stack([p for _, p in poses]),
                     active=jnp.broadcast_to(jnp.asarray(active, bool), (nc,)))
+
+
+def _frame_placement(model, Xw, target, offset):
+    """X_world_target (R, p) of a target (with an offset) from the world transforms; the
+    identity for ``target = None`` (the world)."""
+    dtype = Xw[0].dtype
+    if target is None:
+        return jnp.eye(3, dtype=dtype), jnp.zeros(3, dtype)
+    return _target_pose(model, Xw, target, offset)[1]
 
 
 def target_placement(model: Model, q, target: str):
@@ -184,38 +213,64 @@ def _log6(R, p):
     return jnp.concatenate([w, v])
 
 
+def _side(model, b, X_bc, Xw, v, a, J_world):
+    """One side of a contact, a frame c fixed in body ``b`` at ``X_bc`` (``b < 0``: fixed in
+    the world at ``X_bc``): (X_world_c (R, p), c's twist V and spatial acceleration A in its
+    own coordinates, its Jacobian rows (nv, 6) in them)."""
+    if b < 0:
+        zero = jnp.zeros(6, Xw[0].dtype)
+        return X_bc, zero, zero, jnp.zeros_like(J_world)
+    X_wc = spatial.compose((Xw[0][b], Xw[1][b]), X_bc)
+    moves = jnp.asarray(tree.dof_support(model)[:, b])[:, None]
+    J = jax.vmap(spatial.motion_to_child, in_axes=(None, 0))(
+        X_wc, jnp.where(moves, J_world, 0.0))
+    return X_wc, spatial.motion_to_child(X_bc, v[b]), spatial.motion_to_child(X_bc, a[b]), J
+
+
 def _one_contact(model, contacts, k, Xw, v, a, J_world):
     """(J (d, nv), gamma (d,)) of contact k (module notes) from the world transforms ``Xw``,
     the body twists ``v`` and accelerations ``a`` at ``qdd = 0`` and the dof axes ``J_world``
-    (nv, 6) in the world, all computed once for every contact."""
-    target, d, ref = contacts.targets[k], contacts.types[k], contacts.references[k]
-    b, (R, p), X_bt = _target_pose(model, Xw, target, None)
+    (nv, 6) in the world, all computed once for every contact. As Pinocchio's
+    ``getConstraintJacobian`` and the drift of ``constraintDynamics``: frame c1 is the target
+    (with its offset), c2 the placement held in the other's frame; velocities relative,
+    ``c1`` minus ``c2``, in c1's coordinates (``"local"``) or world axes at c1."""
+    d, ref, other = contacts.types[k], contacts.references[k], contacts.others[k]
     dtype = Xw[0].dtype
-    if b < 0:
-        raise ValueError(f"contact target {target!r} is fixed to the world: it cannot move")
-    # the target frame's twist and spatial acceleration, in its own coordinates
-    V = spatial.motion_to_child(X_bt, v[b])
-    A = spatial.motion_to_child(X_bt, a[b])
-    moves = jnp.asarray(tree.dof_support(model)[:, b])[:, None]
-    J_local = jax.vmap(spatial.motion_to_child, in_axes=(None, 0))(
-        (R, p), jnp.where(moves, J_world, 0.0))
-    J = jax.vmap(_express, in_axes=(0, None, None, None))(J_local, R, (R, p), ref).T
-    w, lin = V[:3], V[3:]
-    Rd, pd = contacts.rotation[k].astype(dtype), contacts.translation[k].astype(dtype)
-    R_rel, p_rel = spatial.transpose(R) @ Rd, spatial.matvec(spatial.transpose(R), pd - p)
+    held = (contacts.rotation[k].astype(dtype), contacts.translation[k].astype(dtype))
+    b1, _, X_b1c1 = _target_pose(model, Xw, contacts.targets[k],
+                                 contacts.offset[k].astype(dtype))
+    (R1, p1), V1, A1, J1 = _side(model, b1, X_b1c1, Xw, v, a, J_world)
+    if other is None:
+        b2, X_b2c2 = -1, held
+    else:
+        b2, _, X_b2o = _target_pose(model, Xw, other, None)
+        X_b2c2 = spatial.compose(X_b2o, held)
+    X_wc2, V2, A2, J2 = _side(model, b2, X_b2c2, Xw, v, a, J_world)
+    R2, p2 = X_wc2
+    R_rel, p_rel = spatial.transpose(R1) @ R2, spatial.matvec(spatial.transpose(R1), p2 - p1)
     kp, kd = contacts.kp[k].astype(dtype), contacts.kd[k].astype(dtype)
+    rotate = lambda x: spatial.matvec(R_rel, x)
     if d == 3:
-        drift = A[3:] + spatial.cross(w, lin)                # classical, target frame
-        correction = kp * p_rel - kd * lin                   # -kp e - kd edot, e = -p_rel
-        out = drift - correction
+        classical = lambda V, A: A[3:] + spatial.cross(V[:3], V[3:])
+        J = J1[:, 3:] - jax.vmap(rotate)(J2[:, 3:])
+        drift = classical(V1, A1) - rotate(classical(V2, A2))       # c1 coordinates
+        edot = V1[3:] - rotate(V2[3:])
+        out = drift - (kp * p_rel - kd * edot)                       # - (-kp e - kd edot)
         if ref == "local_world_aligned":
-            out = spatial.matvec(R, out)
-        return J[3:], out
-    correction = kp * _log6(R_rel, p_rel) - kd * V           # e = -log6(c1Mc2)
-    out = A - correction
+            J, out = jax.vmap(lambda x: spatial.matvec(R1, x))(J), spatial.matvec(R1, out)
+        return J.T, out
+    to_c1 = lambda m: spatial.motion_to_parent((R_rel, p_rel), m)   # c2 coordinates -> c1
+    V2_c1 = to_c1(V2)
+    J = J1 - jax.vmap(to_c1)(J2)
+    edot = V1 - V2_c1
+    drift = A1 - to_c1(A2)
+    if ref == "local":
+        drift = drift + spatial.cross_motion(edot, V2_c1)
+    out = drift - (kp * _log6(R_rel, p_rel) - kd * edot)              # e = -log6(c1Mc2)
     if ref == "local_world_aligned":
-        out = jnp.concatenate([spatial.matvec(R, out[:3]), spatial.matvec(R, out[3:])])
-    return J, out
+        both = lambda x: jnp.concatenate([spatial.matvec(R1, x[:3]), spatial.matvec(R1, x[3:])])
+        J, out = jax.vmap(both)(J), both(out)
+    return J.T, out
 
 
 def _stacked(model, q, qd, contacts):

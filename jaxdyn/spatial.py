@@ -242,6 +242,13 @@ def compose(X_a_b, X_b_c):
     return matmul(R_ab, R_bc), matvec(R_ab, p_bc) + p_ab
 
 
+def inverse_transform(X_a_b):
+    """``X_b_a`` of a transform ``X_a_b`` (a pair (R (3, 3), p (3,)))."""
+    R, p = X_a_b
+    Rt = transpose(R)
+    return Rt, -matvec(Rt, p)
+
+
 # --------------------------------------------------------------------------------------------
 # Spatial (6D) vectors, [angular; linear]
 

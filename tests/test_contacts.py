@@ -306,6 +306,52 @@ def test_derivatives_against_central_differences_and_float32():
         np.testing.assert_allclose(a, b, rtol=2e-3, atol=2e-3 * float(jnp.max(jnp.abs(b))))
 
 
+LOOPS = [("solo12", "FL_FOOT", "HR_FOOT", k) for k in KINDS] + [
+    ("panda_urdf", "panda_hand", "panda_link1", KINDS[0]),
+    ("panda_urdf", "panda_hand", "panda_link1", KINDS[2])]
+
+
+@pytest.mark.parametrize("robot,target,other,kind", LOOPS,
+                         ids=[f"{r}-{d}d-{f}" for r, _, _, (d, f) in LOOPS])
+def test_loop_closures_match_pinocchio(robot, target, other, kind):
+    """A contact between two moving frames (Pinocchio's RigidConstraintModel with joint2 != 0:
+    a loop through the base, or along one chain), with an offset and Baumgarte gains:
+    the Jacobian, qdd and lam to 1e-9; on Solo12 with 3-D LOCAL also the derivatives."""
+    model, pm, pmap = _setup(robot)
+    d, ref = kind
+    q, qd, tau = _state(model, 1)
+    offset = np.array([0.01, -0.02, 0.03])
+    cs = C.contacts(model, target, d, ref, kp=7.0, kd=3.0, q=_held_at(model, q, [target], 1),
+                    others=other, offsets=offset)
+    f1, f2 = pm.frames[pm.getFrameId(target)], pm.frames[pm.getFrameId(other)]
+    kind_pin = pin.ContactType.CONTACT_3D if d == 3 else pin.ContactType.CONTACT_6D
+    frame = (pin.ReferenceFrame.LOCAL if ref == "local"
+             else pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+    cm = pin.RigidConstraintModel(
+        kind_pin, pm, f1.parentJoint, f1.placement * pin.SE3(np.eye(3), offset), f2.parentJoint,
+        f2.placement * pin.SE3(np.asarray(cs.rotation[0]), np.asarray(cs.translation[0])), frame)
+    gains = cm.m_baumgarte_parameters
+    gains.Kp, gains.Kd = 7.0, 3.0
+    cm.setBaumgarteCorrectorParameters(gains)
+    cms = pin.StdVec_RigidConstraintModel()
+    cms.append(cm)
+    data, cds, settings = _pin_solver(pm, cms)
+    P, rows = pmap.P, _rows_to_pin(cs.types)
+    a = pin.constraintDynamics(pm, data, pmap.q(q), P @ np.asarray(qd), P @ np.asarray(tau), cms,
+                               cds, settings)
+    qdd, lam = C.constrained_forward_dynamics(model, q, qd, tau, cs)
+    assert _rel(P @ np.asarray(qdd), a) <= RTOL
+    assert _rel(np.asarray(lam)[rows], np.asarray(data.lambda_c)) <= RTOL
+    J = np.asarray(C.contact_jacobian(model, q, cs))[rows] @ P.T
+    assert _rel(J, pin.getConstraintJacobian(pm, data, cm, cds[0])) <= RTOL
+    if (robot, kind) == ("solo12", KINDS[1]):
+        expected = pin.computeConstraintDynamicsDerivatives(pm, data, cms, cds, settings)
+        ours = C.constrained_forward_dynamics_derivatives(model, q, qd, tau, cs)
+        for i, (x, e) in enumerate(zip(ours, expected)):
+            x = P @ np.asarray(x) @ P.T if i < 3 else np.asarray(x)[rows] @ P.T
+            assert _rel(x, np.asarray(e)) <= RTOL, i
+
+
 def test_redundant_contacts_give_least_norm_forces():
     """Two 6-D contacts on rigidly joined frames (the Panda's hand and flange: 12 rows of rank
     6, a singular Delassus matrix) without damping: qdd equals Pinocchio's proximal
