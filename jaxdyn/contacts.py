@@ -58,7 +58,8 @@ from .model import Model
 
 __all__ = ["Contacts", "contacts", "contact_jacobian", "contact_drift",
            "constrained_forward_dynamics", "constrained_forward_dynamics_derivatives",
-           "impulse_dynamics", "impulse_dynamics_derivatives", "kkt_inverse"]
+           "impulse_dynamics", "impulse_dynamics_derivatives", "kkt_inverse",
+           "mujoco_equalities"]
 
 TYPES = (3, 6)
 REFERENCES = ("local", "local_world_aligned")
@@ -165,6 +166,82 @@ def contacts(model: Model, targets, types=3, references="local_world_aligned", k
                     offset=offsets, rotation=jnp.stack([R for R, _ in poses]),
                     translation=jnp.stack([p for _, p in poses]),
                     active=jnp.broadcast_to(jnp.asarray(active, bool), (nc,)))
+
+
+def mujoco_equalities(model: Model, mj_model, references="local_world_aligned", kp=None,
+                      kd=None) -> Contacts:
+    """The ``connect`` and ``weld`` equality constraints of a MuJoCo model (an ``MjModel``, or
+    the path of its MJCF file) as contacts between two frames (``from_mujoco``/``load_mjcf``
+    drop them with a warning): closed chains such as four-bar linkages.
+
+    * ``connect``: a 3-D contact, ``body1``'s anchor (its offset) held at the anchor MuJoCo
+      computed in ``body2``'s frame (``eq_data``); with sites, ``site1`` held at ``site2``.
+    * ``weld``: a 6-D contact, ``body1``'s frame held at the pose ``relpose`` gives it in
+      ``body2``'s frame (MuJoCo's compiled ``eq_data``, the pose at ``qpos0`` unless set);
+      with sites, the two site frames coincide.
+
+    ``body2`` the world gives a contact against the world. ``active``: MuJoCo's
+    ``eq_active0``. MuJoCo's constraints are soft (``solref``); here they are rigid, with
+    Baumgarte gains ``kp``, ``kd`` (default from each ``solref = (timeconst, dampratio)``:
+    ``kp = 1 / (timeconst dampratio)^2``, ``kd = 2 / timeconst``, MuJoCo's reference
+    acceleration at impedance 1). ``model`` must be this MuJoCo model's jaxdyn model (the
+    same body and site names).
+
+    Raises:
+        ValueError: the model has no connect or weld constraint; another equality type
+            (joint, tendon, distance, flex coupling), which is not a contact; a
+            ``solref`` with negative (direct) stiffness when ``kp``/``kd`` are not given.
+    """
+    import mujoco
+
+    if isinstance(mj_model, (str, bytes)) or hasattr(mj_model, "__fspath__"):
+        mj_model = mujoco.MjModel.from_xml_path(str(mj_model))
+    m = mj_model
+    Eq, Obj = mujoco.mjtEq, mujoco.mjtObj
+    name = lambda objtype, i: mujoco.mj_id2name(m, objtype, int(i))
+    targets, types, others, offsets, held, active, gains = [], [], [], [], [], [], []
+    for e in range(m.neq):
+        what = name(Obj.mjOBJ_EQUALITY, e) or f"equality {e}"
+        kind = int(m.eq_type[e])
+        if kind not in (int(Eq.mjEQ_CONNECT), int(Eq.mjEQ_WELD)):
+            raise ValueError(f"mujoco_equalities: {what!r} is a {Eq(kind).name} constraint; only "
+                             "connect and weld constraints are contacts")
+        data = np.asarray(m.eq_data[e], float)
+        sites = int(m.eq_objtype[e]) == int(Obj.mjOBJ_SITE)
+        objtype = Obj.mjOBJ_SITE if sites else Obj.mjOBJ_BODY
+        t, o = name(objtype, m.eq_obj1id[e]), name(objtype, m.eq_obj2id[e])
+        if not sites and int(m.eq_obj2id[e]) == 0:
+            o = None  # the world body
+        if kind == int(Eq.mjEQ_CONNECT):
+            offset = np.zeros(3) if sites else data[0:3]
+            pose = (np.eye(3), np.zeros(3) if sites else data[3:6])
+        else:
+            offset = np.zeros(3)
+            if sites:
+                pose = (np.eye(3), np.zeros(3))
+            else:  # relpose: body2's pose in body1's frame; held: body1's in body2's
+                R = np.asarray(spatial.quat_to_matrix(data[6:10]))
+                pose = (R.T, -R.T @ data[3:6])
+        if (kp is None or kd is None) and (m.eq_solref[e] <= 0).any():
+            raise ValueError(f"mujoco_equalities: {what!r} has a direct solref "
+                             f"{m.eq_solref[e].tolist()}; pass kp and kd")
+        timeconst, dampratio = (float(x) for x in m.eq_solref[e])
+        gains.append((1.0 / (timeconst * dampratio) ** 2, 2.0 / timeconst))
+        targets.append(t)
+        types.append(3 if kind == int(Eq.mjEQ_CONNECT) else 6)
+        others.append(o)
+        offsets.append(offset)
+        held.append(pose)
+        active.append(bool(m.eq_active0[e]))
+    if not targets:
+        raise ValueError("mujoco_equalities: the MuJoCo model has no equality constraint")
+    dtype = model.dtype
+    cs = contacts(model, targets, types, references, others=others,
+                  offsets=np.stack(offsets), active=np.asarray(active),
+                  kp=np.asarray([g[0] for g in gains]) if kp is None else kp,
+                  kd=np.asarray([g[1] for g in gains]) if kd is None else kd)
+    return cs.replace(rotation=jnp.asarray(np.stack([R for R, _ in held]), dtype),
+                      translation=jnp.asarray(np.stack([p for _, p in held]), dtype))
 
 
 def _frame_placement(model, Xw, target, offset):

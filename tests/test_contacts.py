@@ -352,6 +352,76 @@ def test_loop_closures_match_pinocchio(robot, target, other, kind):
             assert _rel(x, np.asarray(e)) <= RTOL, i
 
 
+FOUR_BAR = """<mujoco model="four_bar">
+  <option timestep="0.001" integrator="RK4"/>
+  <worldbody>
+    <body name="crank">
+      <joint name="j1" axis="0 1 0"/>
+      <geom type="capsule" fromto="0 0 0 0.2 0 0" size="0.01" mass="0.2"/>
+      <body name="coupler" pos="0.2 0 0" quat="0.9659258 0 0.2588190 0">
+        <joint name="j2" axis="0 1 0"/>
+        <geom type="capsule" fromto="0 0 0 0.1 0 0.4" size="0.01" mass="0.4"/>
+        <body name="rocker" pos="0.1 0 0.4">
+          <joint name="j3" axis="0 1 0"/>
+          <geom type="capsule" fromto="0 0 0 0.3 0 -0.4" size="0.01" mass="0.3"/>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+  <equality>
+    <connect name="ground_pin" body1="rocker" body2="world" anchor="0.3 0 -0.4"
+             solref="0.005 1"/>
+    <weld name="lock" body1="coupler" body2="crank" active="false"/>
+  </equality>
+</mujoco>"""
+
+
+def test_mujoco_loop_closures(tmp_path):
+    """A four-bar linkage from MJCF: its connect constraint keeps the loop closed (to 1e-6 m
+    over 1 s of RK4 while the crank turns twice; 1 m apart without it) and follows MuJoCo's
+    own soft-constraint simulation within 0.02 rad; its weld, when active, locks the
+    coupler to the crank (a redundant set: 9 rows for 3 dof)."""
+    mujoco = pytest.importorskip("mujoco")
+    path = tmp_path / "four_bar.xml"
+    path.write_text(FOUR_BAR)
+    with pytest.warns(UserWarning, match="2 equality constraint"):
+        model = jaxdyn.load_mjcf(str(path), dtype=np.float64)
+    cs = C.mujoco_equalities(model, str(path))
+    assert (cs.targets, cs.others, cs.types) == (("rocker", "coupler"), (None, "crank"), (3, 6))
+    assert cs.active.tolist() == [True, False]
+    mj = mujoco.MjModel.from_xml_path(str(path))
+    q0, qd0 = jnp.asarray(mj.qpos0), jnp.zeros(3)
+    # both hold at qpos0 (the weld's relpose has a 30 degree rotation): no Baumgarte pull
+    np.testing.assert_allclose(C.contact_drift(model, q0, qd0, cs), 0.0, atol=1e-12)
+    T, tau = 1000, np.array([0.3, 0.0, 0.0])
+    R_tip = lambda q: C.target_placement(model, q, "rocker")
+    tip = jax.vmap(lambda q: R_tip(q)[1] + R_tip(q)[0] @ jnp.array([0.3, 0.0, -0.4]))
+    closure = {}
+    for name, c in (("held", cs), ("free", None)):
+        qs, _ = jaxdyn.rollout(model, q0, qd0, jnp.tile(tau, (T, 1)), 1e-3, "rk4", contacts=c)
+        closure[name] = float(jnp.abs(tip(qs) - cs.translation[0]).max())  # MuJoCo's anchor2
+        if c is not None:
+            held = np.asarray(qs[1:])
+    assert closure["held"] < 1e-6 and closure["free"] > 0.5, closure
+    data = mujoco.MjData(mj)
+    data.qfrc_applied[:] = tau
+    steps = []
+    for _ in range(T):
+        mujoco.mj_step(mj, data)
+        steps.append(data.qpos.copy())
+    steps = np.asarray(steps)
+    assert np.ptp(steps[:, 0]) > 10.0  # the crank turns about twice
+    assert np.abs(held - steps).max() < 0.02
+    locked = cs.replace(active=jnp.asarray([True, True]))
+    qs, _ = jaxdyn.rollout(model, q0, qd0, jnp.tile(tau, (200, 1)), 1e-3, "rk4",
+                           contacts=locked)
+    assert bool(jnp.all(jnp.isfinite(qs)))
+    assert float(jnp.abs(qs[:, 1] - q0[1]).max()) < 1e-6
+    mj.eq_type[1] = mujoco.mjtEq.mjEQ_JOINT
+    with pytest.raises(ValueError, match="'lock' is a mjEQ_JOINT constraint"):
+        C.mujoco_equalities(model, mj)
+
+
 def test_redundant_contacts_give_least_norm_forces():
     """Two 6-D contacts on rigidly joined frames (the Panda's hand and flange: 12 rows of rank
     6, a singular Delassus matrix) without damping: qdd equals Pinocchio's proximal

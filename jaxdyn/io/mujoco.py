@@ -62,9 +62,11 @@ mass matrix), flexes. (MuJoCo's compiler itself rejects a free joint below the t
 sharing its body, and a ball joint followed by a rotation in one body, whose velocity MuJoCo
 would express in the final body frame; ``from_mujoco`` checks these again.) Dropped with a
 ``UserWarning`` (they are not rigid-body-tree dynamics and do not change ``M``, the bias
-forces or inverse dynamics): equality constraints, tendons, joint springs (``stiffness``),
-friction loss, gravity compensation, fluid forces (``opt.density``/``opt.viscosity``, per-geom
-fluid shapes), mocap bodies (treated as fixed at their model pose).
+forces or inverse dynamics): equality constraints (``jaxdyn.contacts.mujoco_equalities``
+makes its ``connect`` and ``weld`` constraints loop-closure contacts), tendons, joint
+springs (``stiffness``), friction loss, gravity compensation, fluid forces
+(``opt.density``/``opt.viscosity``, per-geom fluid shapes), mocap bodies (treated as fixed
+at their model pose).
 Contacts, actuators and sensors are ignored silently. ``mjDSBL_GRAVITY`` gives zero gravity.
 
 ``mujoco`` is imported only when ``from_mujoco``/``load_mjcf`` run; ``to_mjcf`` needs nothing.
@@ -524,7 +526,8 @@ def _check_unsupported(m, where: str) -> None:
                          f"tendons are not supported{where}")
     dropped = []
     if m.neq:
-        dropped.append(f"{m.neq} equality constraint(s)")
+        dropped.append(f"{m.neq} equality constraint(s) (connect and weld ones: "
+                       "jaxdyn.contacts.mujoco_equalities)")
     if m.ntendon:
         dropped.append(f"{m.ntendon} tendon(s)")
     stiff = np.flatnonzero(np.asarray(m.jnt_stiffness))
