@@ -49,9 +49,10 @@ $(STAMP_BENCH): pyproject.toml $(STAMP_TEST)
 	touch $@
 
 # The CPU benchmark against Pinocchio, MJX, frax and jaxsim (benchmarks/results/cpu.json, .png,
-# docs/performance.md table).
+# docs/performance.md table), then the contact dynamics against Pinocchio (contacts_cpu.json).
 bench: $(STAMP_BENCH)
 	$(BIN)/python -m benchmarks.run --readme cpu --mjx-batches 4096 --mjx-max-batch 256 --mjx-dtypes float32 --derivatives-max-batch 4096
+	$(BIN)/python -m benchmarks.contacts --docs contacts
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .cache
