@@ -57,7 +57,8 @@ from .kinematics import dof_axes, parent_transforms, world_transforms
 from .model import Model
 
 __all__ = ["Contacts", "contacts", "contact_jacobian", "contact_drift",
-           "constrained_forward_dynamics", "constrained_forward_dynamics_derivatives",
+           "constrain", "constrained_forward_dynamics",
+           "constrained_forward_dynamics_derivatives",
            "impulse_dynamics", "impulse_dynamics_derivatives", "kkt_inverse",
            "mujoco_equalities"]
 
@@ -431,10 +432,18 @@ def constrained_forward_dynamics(model: Model, q, qd, tau, contacts: Contacts, d
 
 
 def _constrained(model, q, qd, tau, contacts, damping):
-    a0 = forward_dynamics(model, q, qd, tau)
+    return constrain(model, q, qd, forward_dynamics(model, q, qd, tau), mass_matrix(model, q),
+                     contacts, damping)
+
+
+def constrain(model: Model, q, qd, a0, M, contacts: Contacts, damping=0.0):
+    """``(qdd, lam)`` of the contacts from the unconstrained accelerations ``a0`` (nv,) of an
+    inertia ``M`` (nv, nv): ``M qdd = M a0 + Jc^T lam``, ``Jc qdd + gamma + damping lam = 0``
+    on the active contacts. ``constrained_forward_dynamics`` is this with ``forward_dynamics``
+    and ``mass_matrix``; ``jaxdyn.step`` passes MuJoCo's implicitly damped ``M + dt D``.
+    Derivatives: JAX's through the solves."""
     J, gamma = _stacked(model, q, qd, contacts)
     J, rows, delassus = _masked(contacts, J, damping)
-    M = mass_matrix(model, q)
     Minv_Jt = linalg.spd_solve(M, J.T)
     rhs = jnp.where(rows, -(gamma + J @ a0), 0.0)
     lam = _delassus_solve(delassus(J @ Minv_Jt), rhs)

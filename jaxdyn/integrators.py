@@ -47,7 +47,7 @@ import jax.numpy as jnp
 
 from . import compute, linalg, spatial
 from .checks import check_state, check_vector
-from .contacts import constrained_forward_dynamics, impulse_dynamics
+from .contacts import constrain, constrained_forward_dynamics, impulse_dynamics
 from .dynamics import forward_dynamics, inverse_dynamics, mass_matrix
 from .joint_types import joint_type
 from .joints import difference_configuration, free_joints, integrate_configuration
@@ -112,8 +112,18 @@ def _qdd(model: Model, q, qd, tau, f_ext, contacts=None):
 
 def _semi_implicit_euler(model, q, qd, tau, dt, f_ext, contacts=None, implicit_damping=True):
     # a: d/dt of the world velocity, in the step's body coordinates (T^-1 of it)
-    a = _body_velocity(model, q, _world_acceleration(model, q, qd,
-                                                     _qdd(model, q, qd, tau, f_ext, contacts)))
+    if implicit_damping and contacts is not None:
+        # the constrained accelerations of the implicitly damped inertia M + dt D: the free
+        # ones of M + dt D (as below, in q's own coordinates), then the contacts' forces
+        M = mass_matrix(model, q)
+        M_damped = M + dt * jnp.diag(model.damping.astype(M.dtype))
+        free = linalg.spd_solve(M_damped, M @ _qdd(model, q, qd, tau, f_ext))
+        qdd = constrain(model, q, qd, free, M_damped, contacts)[0]
+        a = _body_velocity(model, q, _world_acceleration(model, q, qd, qdd))
+        implicit_damping = False
+    else:
+        a = _body_velocity(model, q, _world_acceleration(model, q, qd,
+                                                         _qdd(model, q, qd, tau, f_ext, contacts)))
     if implicit_damping:  # (M + dt D) a_implicit = M a_explicit (MuJoCo's Euler)
         M = mass_matrix(model, q)
         a = linalg.spd_solve(M + dt * jnp.diag(model.damping.astype(M.dtype)), M @ a)
@@ -190,8 +200,9 @@ def step(model: Model, q, qd, tau, dt, method: str = SEMI_IMPLICIT_EULER, f_ext=
             step (damping is added: see the module notes). dt: scalar step (s).
         method: one of ``METHODS``.
         f_ext: optional (nbodies, 6) external wrench per body, body frame, held over the step.
-        contacts: optional ``jaxdyn.contacts.Contacts``: the accelerations are
-            ``constrained_forward_dynamics``'s (methods with explicit damping only).
+        contacts: optional ``jaxdyn.contacts.Contacts``: the accelerations are the
+            constrained ones (``constrained_forward_dynamics``'s; for the default method,
+            those of its implicitly damped inertia ``M + dt D``: ``jaxdyn.contacts.constrain``).
     Returns:
         (q_next (nq,), qd_next (nv,)).
     """
@@ -204,11 +215,6 @@ def step(model: Model, q, qd, tau, dt, method: str = SEMI_IMPLICIT_EULER, f_ext=
 def _check_contacts(method, f_ext, contacts):
     if contacts is None:
         return
-    if method == SEMI_IMPLICIT_EULER:
-        raise ValueError(f"contacts need a method with explicit damping: "
-                         f"{SEMI_IMPLICIT_EULER_EXPLICIT_DAMPING!r} or {RK4!r} (the implicit "
-                         f"damping of {SEMI_IMPLICIT_EULER!r} is not built into the "
-                         "constrained solve)")
     if f_ext is not None:
         raise ValueError("contacts and f_ext together are not supported: pass one")
 
@@ -228,8 +234,8 @@ def rollout(model: Model, q0, qd0, taus, dt, method: str = SEMI_IMPLICIT_EULER, 
             (T, nbodies, 6) per step.
         remat: recompute each step in reverse mode instead of storing its intermediates
             (``jax.checkpoint``): memory O(T) states instead of O(T) ABA passes.
-        contacts: optional ``jaxdyn.contacts.Contacts`` held during the steps (methods with
-            explicit damping only: see ``step``).
+        contacts: optional ``jaxdyn.contacts.Contacts`` held during the steps (see
+            ``step``).
         schedule: optional (T, nc) bools, the contacts active at each step (default:
             ``contacts.active`` throughout). A contact that becomes active at a step first
             stops its velocity by an impact (``impulse_dynamics``, restitution 0), as

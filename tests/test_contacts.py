@@ -533,5 +533,44 @@ def test_rollout_holds_contacts_and_impacts_at_activation():
                                                     contacts=off, schedule=schedule)[0][-1]))(
         taus)
     assert np.all(np.isfinite(g)) and float(jnp.abs(g).max()) > 0
-    with pytest.raises(ValueError, match="explicit damping"):
-        jaxdyn.rollout(model, q0, qd0, taus, dt, contacts=cs)
+
+
+def test_implicit_damping_step_with_contacts():
+    """The default method (MuJoCo's Euler: damping implicit in M + dt D) with contacts: its
+    accelerations obey (M + dt D) qdd = tau - D qd - h + Jc^T lam and Jc qdd + gamma = 0; with
+    no damping it is the explicit-damping step; a stiffly damped Solo12 stays standing."""
+    model, _, _ = _setup("solo12")
+    feet = ("FL_FOOT", "FR_FOOT", "HL_FOOT", "HR_FOOT")
+    q, qd, tau = _state(model, 5)
+    cs = C.contacts(model, feet, 3, q=q)
+    dt = 1e-3
+    explicit = "semi_implicit_euler_explicit_damping"
+    undamped = model.replace(damping=jnp.zeros_like(model.damping))
+    for a, b in zip(jaxdyn.step(undamped, q, qd, tau, dt, contacts=cs),
+                    jaxdyn.step(undamped, q, qd, tau, dt, explicit, contacts=cs)):
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10)
+    damped = model.replace(damping=jnp.full_like(model.damping, 50.0))
+    M = jaxdyn.mass_matrix(damped, q) + dt * jnp.diag(damped.damping)
+    free = jnp.linalg.solve(M, tau - damped.damping * qd - jaxdyn.bias_forces(damped, q, qd))
+    qdd, lam = C.constrain(damped, q, qd, free, M, cs)
+    J = C.contact_jacobian(damped, q, cs)
+    np.testing.assert_allclose(J @ qdd + C.contact_drift(damped, q, qd, cs), 0.0, atol=1e-9)
+    np.testing.assert_allclose(M @ qdd, M @ free + J.T @ lam, rtol=1e-10, atol=1e-9)
+    # fixed-base arm: the step's velocity update is qd + dt qdd
+    panda, _, _ = _setup("panda_urdf")
+    qp, qdp, taup = _state(panda, 6)
+    panda = panda.replace(damping=jnp.full_like(panda.damping, 30.0))
+    hand = C.contacts(panda, "panda_hand", 6, q=qp)
+    Mp = jaxdyn.mass_matrix(panda, qp) + dt * jnp.diag(panda.damping)
+    free = jnp.linalg.solve(Mp, taup - panda.damping * qdp - jaxdyn.bias_forces(panda, qp, qdp))
+    _, qd_next = jaxdyn.step(panda, qp, qdp, taup, dt, contacts=hand)
+    np.testing.assert_allclose(qd_next, qdp + dt * C.constrain(panda, qp, qdp, free, Mp, hand)[0],
+                               rtol=1e-10, atol=1e-10)
+    # stiff damping (d dt / m far above the explicit limit): standing still, feet held
+    stand = jaxdyn.neutral_configuration(model)
+    held = C.contacts(model, feet, 3, kp=100.0, kd=20.0, q=stand)
+    stiff = model.replace(damping=jnp.full_like(model.damping, 1e4))
+    qs, _ = jaxdyn.rollout(stiff, stand, jnp.zeros(model.nv), jnp.zeros((100, model.nv)), dt,
+                           contacts=held)
+    assert bool(jnp.all(jnp.isfinite(qs)))
+    assert float(jnp.abs(qs[-1] - stand).max()) < 1e-2
