@@ -91,7 +91,15 @@ def _pin_contacts(pm, targets, types, refs, kp, kd, held):
     return models
 
 
-@pytest.mark.parametrize("robot,kind", PAIRS, ids=[f"{r}-{d}d-{f}" for r, (d, f) in PAIRS])
+def _params(cases, ids, fast=1):
+    """pytest parameters; all but the first ``fast`` are marked slow (``make test`` runs
+    them, ``make test-fast`` does not)."""
+    return [pytest.param(*c, id=i, marks=() if n < fast else (pytest.mark.slow,))
+            for n, (c, i) in enumerate(zip(cases, ids))]
+
+
+@pytest.mark.parametrize("robot,kind", _params(
+    PAIRS, [f"{r}-{d}d-{f}" for r, (d, f) in PAIRS], fast=10))
 def test_constrained_forward_dynamics_matches_pinocchio(robot, kind):
     model, pm, pmap = _setup(robot)
     d, ref = kind
@@ -150,8 +158,8 @@ DERIVATIVE_PAIRS = [("solo12", KINDS[0]), ("solo12", KINDS[2]), ("panda_urdf", K
                     ("panda_urdf", KINDS[3])]
 
 
-@pytest.mark.parametrize("robot,kind", DERIVATIVE_PAIRS,
-                         ids=[f"{r}-{d}d-{f}" for r, (d, f) in DERIVATIVE_PAIRS])
+@pytest.mark.parametrize("robot,kind", _params(
+    DERIVATIVE_PAIRS, [f"{r}-{d}d-{f}" for r, (d, f) in DERIVATIVE_PAIRS], fast=2))
 def test_derivatives_match_pinocchio(robot, kind):
     """constrained_forward_dynamics_derivatives against computeConstraintDynamicsDerivatives
     and impulse_dynamics_derivatives against computeImpulseDynamicsDerivatives (whose
@@ -311,8 +319,8 @@ LOOPS = [("solo12", "FL_FOOT", "HR_FOOT", k) for k in KINDS] + [
     ("panda_urdf", "panda_hand", "panda_link1", KINDS[2])]
 
 
-@pytest.mark.parametrize("robot,target,other,kind", LOOPS,
-                         ids=[f"{r}-{d}d-{f}" for r, _, _, (d, f) in LOOPS])
+@pytest.mark.parametrize("robot,target,other,kind", _params(
+    LOOPS, [f"{r}-{d}d-{f}" for r, _, _, (d, f) in LOOPS], fast=2))
 def test_loop_closures_match_pinocchio(robot, target, other, kind):
     """A contact between two moving frames (Pinocchio's RigidConstraintModel with joint2 != 0:
     a loop through the base, or along one chain), with an offset and Baumgarte gains:
