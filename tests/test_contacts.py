@@ -476,6 +476,23 @@ def test_bad_input_is_a_clear_error():
         C.contacts(model, "panda_hand", (3, 6))
 
 
+def test_checked_names_a_nan_in_contact_dynamics():
+    """NaN inputs give NaN (never finite wrong values), and ``jaxdyn.checked`` names them, in
+    the constrained dynamics and in a contact rollout."""
+    model = jaxdyn.robots.panda(np.float64)
+    q = jaxdyn.neutral_configuration(model)
+    cs = C.contacts(model, "panda_link7", 3, q=q)
+    zero = jnp.zeros(model.nv)
+    qdd, lam = C.constrained_forward_dynamics(model, q.at[0].set(jnp.nan), zero, zero, cs)
+    assert bool(jnp.all(jnp.isnan(qdd))) and bool(jnp.all(jnp.isnan(lam)))
+    with pytest.raises(ValueError, match="`q` holds a non-finite value"):
+        jaxdyn.checked(C.constrained_forward_dynamics)(model, q.at[0].set(jnp.nan), zero, zero,
+                                                       cs)
+    taus = jnp.zeros((20, model.nv)).at[5, 2].set(jnp.nan)
+    with pytest.raises(ValueError, match="`taus` holds a non-finite value"):
+        jaxdyn.checked(jaxdyn.rollout)(model, q, zero, taus, 1e-3, contacts=cs)
+
+
 def test_implicit_derivatives_equal_autodiff_through_the_solve():
     """The custom JVP (implicit function theorem on the two residuals) against JAX's forward
     and reverse mode through the plain computation, in q, qd, tau, the masses, kp, damping;
