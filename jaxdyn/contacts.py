@@ -1,15 +1,20 @@
-"""Rigid contacts: constrained forward dynamics, impulses and the KKT inverse (Pinocchio's
-``constraintDynamics``, ``forwardDynamics`` with a contact Jacobian, ``impulseDynamics``,
-``computeKKTContactDynamicMatrixInverse``).
+"""Rigid contacts and loop closures: constrained forward dynamics, impulses, the KKT inverse
+and their derivatives (Pinocchio's ``constraintDynamics``, ``forwardDynamics`` with a contact
+Jacobian, ``impulseDynamics``, ``computeKKTContactDynamicMatrixInverse``,
+``computeConstraintDynamicsDerivatives``, ``computeImpulseDynamicsDerivatives``).
 
 A ``Contacts`` set holds ``nc`` contacts of fixed shape, so it batches under ``jax.vmap``:
-each is a target (a body or frame name) with a type, 3 (a point: its linear velocity is held
-at zero) or 6 (a frame: its whole twist), and the coordinates of its constraint,
-``"local"`` (the target frame) or ``"local_world_aligned"`` (world axes at the target's
-origin), as Pinocchio's ``RigidConstraintModel`` with ``joint2`` the world. Its arrays are
-Baumgarte gains ``kp``, ``kd`` (nc,), the placement each contact is held at (``rotation``
-(nc, 3, 3), ``translation`` (nc, 3), in the world) and ``active`` (nc,): a schedule changes
-``active``, not shapes. Inactive contacts give exactly ``forward_dynamics``.
+each is a target (a body or frame name, with an optional point ``offset`` in its frame) with
+a type, 3 (a point: its linear velocity is held at zero) or 6 (a frame: its whole twist),
+and the coordinates of its constraint, ``"local"`` (the target frame) or
+``"local_world_aligned"`` (world axes at the target's origin), as Pinocchio's
+``RigidConstraintModel``. It is held against the world, or against another frame
+(``others``: Pinocchio's ``joint2``, a loop closure; velocities are then relative, target
+minus other). Its arrays are Baumgarte gains ``kp``, ``kd`` (nc,), the placement each
+contact is held at (``rotation`` (nc, 3, 3), ``translation`` (nc, 3), in the other's frame,
+the world's by default) and ``active`` (nc,): a schedule changes ``active``, not shapes.
+Inactive contacts give ``forward_dynamics``. ``mujoco_equalities`` reads an MJCF file's
+``connect`` and ``weld`` constraints as such contacts.
 
 Stacking the contacts' rows (3 or 6 each, in contact order; a 6-D contact's rows are
 ``[angular; linear]``, jaxdyn's order, where Pinocchio's are ``[linear; angular]``):
@@ -19,6 +24,8 @@ Stacking the contacts' rows (3 or 6 each, in contact order; a 6-D contact's rows
   ``qdd = 0`` (classical, ``pddot``, for a point; spatial for a frame) minus the Baumgarte
   term ``-kp e - kd edot`` (``e``: the placement error, ``-log6`` of the held placement
   relative to the target's for a frame, as Pinocchio).
+* ``constrain``: the same solve from any unconstrained acceleration and inertia (the
+  implicitly damped step of ``jaxdyn.step``).
 * ``constrained_forward_dynamics`` ``(qdd, lam)`` with ``M qdd + h = tau + Jc^T lam`` and the
   constraint: ``lam`` are the contact forces (wrenches ``[torque; force]`` for a frame)
   on the robot, in each contact's coordinates. ``damping`` adds ``damping * 1`` to the
