@@ -74,6 +74,33 @@ def test_trajopt(tmp_path):
     assert r["rollout_tracking_max"] < 1e-4  # the defects closed: rollout passes the q_k
 
 
+def test_legged(tmp_path):
+    """Quick mode (2 vertical jumps of Solo12, 4 and 11 cm, 25 ms intervals, the schedule
+    stance -> flight -> landing): every jump solved in the replay through jaxdyn.rollout with
+    the schedule (an impact at touchdown): apex and final rest reached, the contact forces and
+    the touchdown impulses unilateral and inside the friction cone, the torques within
+    2.7 N m, the held feet within the stated drift, the feet above the ground in flight."""
+    pytest.importorskip("matplotlib")
+    legged = _load("legged")
+    r, paths = legged.main(["--quick", "--out", str(tmp_path)])
+    assert len(paths) == 2
+    for path in paths:
+        assert os.path.getsize(path) > 1000, path
+    assert r["solved"] == r["tasks"] == 2
+    assert r["cost_final_median"] < 1e-9 * r["cost_initial_median"]
+    assert r["apex_error_max_mm"] < 1e3 * legged.APEX_TOL
+    assert r["final_height_error_max_mm"] < 1e3 * legged.REST_TOL
+    assert r["final_speed_max"] < legged.SPEED_TOL
+    # unilateral and friction-cone residuals (N; N s for the impulses): max(0, -f_n) and
+    # max(0, |f_t| - mu f_n) over every held foot and step
+    assert r["unilateral_residual_max"] <= 1e-9 and r["cone_residual_max"] <= 1e-9
+    assert r["impulse_normal_min"] > 0.0 and r["impulse_cone_ratio_max"] <= legged.MU
+    assert r["torque_ratio_max"] <= 1.0
+    assert r["held_drift_max_mm"] < 1e3 * legged.HELD_TOL
+    assert r["clearance_min_mm"] > 0.0
+    assert r["rollout_tracking_max"] < 1e-3  # the replay passes the planned states
+
+
 def test_learn_dynamics(tmp_path):
     """Quick mode: the structured model beats the nominal Panda and the MLP at every data
     size, and stays physically consistent."""
@@ -89,7 +116,7 @@ def test_learn_dynamics(tmp_path):
     np.testing.assert_allclose(r["viscous"], _load("learn_dynamics").VISCOUS, rtol=0.25)
 
 
-@pytest.mark.parametrize("name", ["seed_2r", "sysid", "trajopt", "learn_dynamics"])
+@pytest.mark.parametrize("name", ["seed_2r", "sysid", "trajopt", "legged", "learn_dynamics"])
 def test_output_folders(name):
     """Quick runs write to out/examples/ (ignored by git), not over the committed figures in
     examples/figures/, which full runs write; --out wins in either mode."""
