@@ -386,6 +386,14 @@ def contact_drift(model: Model, q, qd, contacts: Contacts):
     return _stacked(model, q, qd, contacts)[1]
 
 
+def _solve(A, b):
+    """``A^-1 b`` (A symmetric positive definite) by ``jaxdyn.linalg``'s plain-JAX Cholesky,
+    never LAPACK's: ``jax.jacfwd`` under ``jax.vmap`` through LAPACK's factor and solves
+    (``impulse_dynamics``, Solo12, B = 120, jaxlib 0.10.2) hangs on its second call; the
+    plain solve takes 0.27 s there (docs/notes/contacts.md)."""
+    return linalg.cho_solve(linalg.cholesky(A), b)
+
+
 #: The proximal iterations of the Delassus solve, by dtype: the relative regularisation mu
 #: (of the mean diagonal) and the iteration count (module notes).
 PROXIMAL = {np.dtype(np.float32): (1e-4, 8), np.dtype(np.float64): (1e-9, 4)}
@@ -401,10 +409,10 @@ def _delassus_solve(D, rhs):
     mu_rel, iterations = PROXIMAL.get(np.dtype(D.dtype), PROXIMAL[np.dtype(np.float64)])
     m = D.shape[0]
     mu = mu_rel * jnp.trace(D) / m
-    F = linalg.spd_factor(D + mu * jnp.eye(m, dtype=D.dtype))
-    lam = linalg.factor_solve(F, rhs)
+    L = linalg.cholesky(D + mu * jnp.eye(m, dtype=D.dtype))
+    lam = linalg.cho_solve(L, rhs)
     for _ in range(iterations - 1):
-        lam = linalg.factor_solve(F, rhs + mu * lam)
+        lam = linalg.cho_solve(L, rhs + mu * lam)
     return lam
 
 
@@ -451,7 +459,7 @@ def constrain(model: Model, q, qd, a0, M, contacts: Contacts, damping=0.0):
     Derivatives: JAX's through the solves."""
     J, gamma = _stacked(model, q, qd, contacts)
     J, rows, delassus = _masked(contacts, J, damping)
-    Minv_Jt = linalg.spd_solve(M, J.T)
+    Minv_Jt = _solve(M, J.T)
     rhs = jnp.where(rows, -(gamma + J @ a0), 0.0)
     lam = _delassus_solve(delassus(J @ Minv_Jt), rhs)
     return a0 + Minv_Jt @ lam, lam
@@ -481,8 +489,8 @@ def _constrained_implicit_jvp(primals, tangents):
     J = contact_jacobian(model, q, contacts)
     J, rows, delassus = _masked(contacts, J, damping)
     M = mass_matrix(model, q)
-    Minv_Jt = linalg.spd_solve(M, J.T)
-    Minv_dr1 = linalg.spd_solve(M, -dr1)  # apart: the tangents' part must stay linear
+    Minv_Jt = _solve(M, J.T)
+    Minv_dr1 = _solve(M, -dr1)  # apart: the tangents' part must stay linear
     dlam = _delassus_solve(delassus(J @ Minv_Jt), jnp.where(rows, -dr2 - J @ Minv_dr1, 0.0))
     return (qdd, lam), (Minv_dr1 + Minv_Jt @ dlam, dlam)
 
@@ -498,7 +506,7 @@ def impulse_dynamics(model: Model, q, qd_minus, contacts: Contacts, restitution=
     J = contact_jacobian(model, q, contacts)
     J, rows, delassus = _masked(contacts, J, damping)
     M = mass_matrix(model, q)
-    Minv_Jt = linalg.spd_solve(M, J.T)
+    Minv_Jt = _solve(M, J.T)
     rhs = jnp.where(rows, -(1.0 + restitution) * (J @ qd_minus), 0.0)
     impulse = _delassus_solve(delassus(J @ Minv_Jt), rhs)
     return qd_minus + Minv_Jt @ impulse, impulse
@@ -525,7 +533,7 @@ def _kkt_solve(M, J, rows, delassus, r1, r2):
     -[r1; r2]`` on the active rows (inactive: ``dlam = 0``), one factor of M and of the
     Delassus matrix."""
     m = J.shape[0]
-    both = linalg.spd_solve(M, jnp.concatenate([J.T, -r1], axis=1))
+    both = _solve(M, jnp.concatenate([J.T, -r1], axis=1))
     Minv_Jt, Minv_r1 = both[:, :m], both[:, m:]
     dlam = _delassus_solve(delassus(J @ Minv_Jt),
                             jnp.where(rows[:, None], -r2 - J @ Minv_r1, 0.0))
@@ -608,7 +616,7 @@ def kkt_inverse(model: Model, q, contacts: Contacts, damping=0.0):
     J = contact_jacobian(model, q, contacts)
     J, rows, delassus = _masked(contacts, J, damping)
     M = mass_matrix(model, q)
-    Minv = linalg.spd_solve(M, jnp.eye(model.nv, dtype=M.dtype))
+    Minv = _solve(M, jnp.eye(model.nv, dtype=M.dtype))
     Minv_Jt = Minv @ J.T
     Dinv = _delassus_solve(delassus(J @ Minv_Jt), jnp.eye(J.shape[0], dtype=M.dtype))
     top_left = Minv - Minv_Jt @ Dinv @ Minv_Jt.T

@@ -233,10 +233,10 @@ def test_identities_and_inactive_contacts(robot):
                              [True] + [False] * (len(targets) - 1)])
     batched = jax.vmap(lambda a: C.constrained_forward_dynamics(
         model, q, qd, tau, cs.replace(active=a)))(schedules)
-    for i, a in enumerate(schedules):
+    for i, a in enumerate(schedules):  # the same solves, compiled batched: last bits
         one = C.constrained_forward_dynamics(model, q, qd, tau, cs.replace(active=a))
-        np.testing.assert_allclose(batched[0][i], one[0], rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(batched[1][i], one[1], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(batched[0][i], one[0], rtol=1e-11, atol=1e-11)
+        np.testing.assert_allclose(batched[1][i], one[1], rtol=1e-11, atol=1e-11)
 
 
 def _pin_jacobian(pm, pmap, q, targets, types, refs):
@@ -491,6 +491,40 @@ def test_checked_names_a_nan_in_contact_dynamics():
     taus = jnp.zeros((20, model.nv)).at[5, 2].set(jnp.nan)
     with pytest.raises(ValueError, match="`taus` holds a non-finite value"):
         jaxdyn.checked(jaxdyn.rollout)(model, q, zero, taus, 1e-3, contacts=cs)
+
+
+@pytest.mark.slow
+def test_batched_jacobian_of_impacts_does_not_hang(tmp_path):
+    """``jax.jit(jax.vmap(jax.jacfwd(impulse_dynamics)))`` in q and qd on Solo12's four feet:
+    through LAPACK's Cholesky its second call hung (jaxlib 0.10.2); run in a subprocess with a
+    time limit, so a hang fails the test instead of the suite."""
+    import subprocess
+    import sys
+    import textwrap
+
+    script = tmp_path / "impacts.py"
+    script.write_text(textwrap.dedent("""
+        import jax, jax.numpy as jnp
+        import jaxdyn
+        from jaxdyn import contacts as C
+        path = jaxdyn.robots.example_robot_data_path("solo_description/robots/solo12.urdf")
+        model = jaxdyn.load_urdf(path, floating_base=True)
+        cs = C.contacts(model, ("FL_FOOT", "FR_FOOT", "HL_FOOT", "HR_FOOT"), 3)
+        keys = jax.random.split(jax.random.PRNGKey(0), 120)
+        Q = jax.vmap(lambda k: jaxdyn.random_configuration(model, k))(keys)
+        QD = jax.random.normal(jax.random.PRNGKey(1), (120, model.nv))
+        def f(q, dq, qd):
+            q = jaxdyn.integrate_configuration(model, q, dq, 1.0)
+            return C.impulse_dynamics(model, q, qd, cs)[0]
+        jac = jax.jit(jax.vmap(lambda q, qd: jax.jacfwd(
+            lambda dq, qd: f(q, dq, qd), argnums=(0, 1))(jnp.zeros(model.nv), qd)))
+        for _ in range(3):
+            jax.block_until_ready(jac(Q, QD))
+        print("ok")
+    """))
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                         timeout=240)
+    assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-2000:]
 
 
 def test_implicit_derivatives_equal_autodiff_through_the_solve():
