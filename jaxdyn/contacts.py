@@ -485,14 +485,20 @@ def _constrained_implicit_jvp(primals, tangents):
         return r1, r2
 
     _, (dr1, dr2) = jax.jvp(residuals, primals, dense)
-    # [[M, -Jc^T], [Jc, damping]] [dqdd; dlam] = -[dr1; dr2] (inactive rows: dlam = 0)
+    return (qdd, lam), _implicit_tangents(model, q, contacts, damping, dr1, dr2)
+
+
+def _implicit_tangents(model, q, contacts, damping, dr1, dr2):
+    """``(dx, dlam)`` solving ``[[M, -Jc^T], [Jc, damping]] [dx; dlam] = -[dr1; dr2]``
+    (inactive rows: ``dlam = 0``): the implicit-function tangents of the constrained
+    dynamics (x = qdd) and of impacts (x = qd_plus)."""
     J = contact_jacobian(model, q, contacts)
     J, rows, delassus = _masked(contacts, J, damping)
     M = mass_matrix(model, q)
     Minv_Jt = _solve(M, J.T)
     Minv_dr1 = _solve(M, -dr1)  # apart: the tangents' part must stay linear
     dlam = _delassus_solve(delassus(J @ Minv_Jt), jnp.where(rows, -dr2 - J @ Minv_dr1, 0.0))
-    return (qdd, lam), (Minv_dr1 + Minv_Jt @ dlam, dlam)
+    return Minv_dr1 + Minv_Jt @ dlam, dlam
 
 
 @jax.jit
@@ -502,7 +508,13 @@ def impulse_dynamics(model: Model, q, qd_minus, contacts: Contacts, restitution=
                      damping=0.0):
     """``(qd_plus (nv,), impulse (m,))`` of an impact: ``M (qd_plus - qd_minus) = Jc^T
     impulse`` and ``Jc qd_plus = -restitution Jc qd_minus`` on the active contacts
-    (Pinocchio's ``impulseDynamics``)."""
+    (Pinocchio's ``impulseDynamics``). Derivatives: the implicit function theorem on
+    ``M (qd_plus - qd_minus) - Jc^T impulse`` and ``Jc (qd_plus + restitution qd_minus) +
+    damping impulse`` (as ``constrained_forward_dynamics``)."""
+    return _impulse_implicit(model, q, qd_minus, contacts, restitution, damping)
+
+
+def _impulse(model, q, qd_minus, contacts, restitution, damping):
     J = contact_jacobian(model, q, contacts)
     J, rows, delassus = _masked(contacts, J, damping)
     M = mass_matrix(model, q)
@@ -510,6 +522,29 @@ def impulse_dynamics(model: Model, q, qd_minus, contacts: Contacts, restitution=
     rhs = jnp.where(rows, -(1.0 + restitution) * (J @ qd_minus), 0.0)
     impulse = _delassus_solve(delassus(J @ Minv_Jt), rhs)
     return qd_minus + Minv_Jt @ impulse, impulse
+
+
+@jax.custom_jvp
+def _impulse_implicit(model, q, qd_minus, contacts, restitution, damping):
+    return _impulse(model, q, qd_minus, contacts, restitution, damping)
+
+
+@functools.partial(_impulse_implicit.defjvp, symbolic_zeros=True)
+def _impulse_implicit_jvp(primals, tangents):
+    model, q, qd_minus, contacts, restitution, damping = primals
+    qd_plus, impulse = _impulse(*primals)
+    dense = jax.tree_util.tree_map(cores.dense_tangent, primals, tangents,
+                                   is_leaf=lambda t: t is None)
+
+    def residuals(model, q, qd_minus, contacts, restitution, damping):
+        J = contact_jacobian(model, q, contacts)
+        J, rows, _ = _masked(contacts, J, damping)
+        r1 = mass_matrix(model, q) @ (qd_plus - qd_minus) - J.T @ impulse
+        r2 = jnp.where(rows, J @ (qd_plus + restitution * qd_minus) + damping * impulse, 0.0)
+        return r1, r2
+
+    _, (dr1, dr2) = jax.jvp(residuals, primals, dense)
+    return (qd_plus, impulse), _implicit_tangents(model, q, contacts, damping, dr1, dr2)
 
 
 def _contact_partials(model, q, qd, contacts, rows, force, velocity, acceleration=None):

@@ -476,6 +476,24 @@ def test_bad_input_is_a_clear_error():
         C.contacts(model, "panda_hand", (3, 6))
 
 
+def test_impact_derivative_rule_equals_the_matrices():
+    """``jax.jacfwd`` of ``impulse_dynamics`` (its implicit-function rule) equals
+    ``impulse_dynamics_derivatives`` (checked against Pinocchio above), and ``jax.grad``
+    transposes it; a 3-D and a 6-D contact, restitution 0.5."""
+    model, _, _ = _setup("solo12")
+    q, qd, _ = _state(model, 2)
+    cs = C.contacts(model, CASES["solo12"], (3, 6), ("local_world_aligned", "local"))
+    matrices = C.impulse_dynamics_derivatives(model, q, qd, cs, 0.5)
+    f = lambda dq, qd: C.impulse_dynamics(
+        model, jaxdyn.integrate_configuration(model, q, dq, 1.0), qd, cs, 0.5)
+    (dv_dq, dv_dqd), (di_dq, di_dqd) = jax.jacfwd(f, argnums=(0, 1))(jnp.zeros(model.nv), qd)
+    for ours, ref in zip((dv_dq, dv_dqd, di_dq, di_dqd), matrices):
+        np.testing.assert_allclose(ours, ref, rtol=1e-10, atol=1e-10 * float(jnp.abs(ref).max()))
+    impulse = C.impulse_dynamics(model, q, qd, cs, 0.5)[1]
+    g = jax.grad(lambda qd: jnp.sum(C.impulse_dynamics(model, q, qd, cs, 0.5)[1] ** 2))(qd)
+    np.testing.assert_allclose(g, 2 * di_dqd.T @ impulse, rtol=1e-10, atol=1e-10)
+
+
 def test_checked_names_a_nan_in_contact_dynamics():
     """NaN inputs give NaN (never finite wrong values), and ``jaxdyn.checked`` names them, in
     the constrained dynamics and in a contact rollout."""
