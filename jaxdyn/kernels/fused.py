@@ -29,8 +29,9 @@ import functools
 
 import jax
 import jax.numpy as jnp
+from jax.custom_derivatives import SymbolicZero
 
-from .. import soa
+from .. import linalg, soa
 from ..cores import dense_tangent
 from ..model import FREE, PRISMATIC, Model
 from . import chain
@@ -342,6 +343,126 @@ def aba_columns(top: Topology, param, q, qd, tau, f_ext=None, once=lambda t: t):
     return qdd
 
 
+def _free_axes(X):
+    """A free root's six dof axes, unit twists of its body frame, moved by ``X = (R, p)``."""
+    R, p = X
+    z = 0.0 * R[0]
+    w = [(R[k], R[3 + k], R[6 + k]) for k in range(3)]
+    return [(w[k], soa.cross(p, w[k])) for k in range(3)] + [((z, z, z), w[k]) for k in range(3)]
+
+
+def rnea_derivative_columns(top: Topology, param, q, qd, qdd, f_ext=None,
+                            once=lambda t: t):
+    """The partial derivatives of ``rnea_columns`` (Pinocchio's ``computeRNEADerivatives``):
+    ``d tau / d q`` in q's tangent space (``jaxdyn.derivatives``), ``d tau / d qd`` and
+    ``M``, each nv x nv, by the recursions of Carpentier & Mansard (RSS 2018) that
+    ``kernels.chain.rnea_derivatives`` runs, unrolled:
+
+    pass 1 (root to tips) every body's pose, twist ``v`` and acceleration ``a`` in one
+    world-aligned frame at body 0's origin; pass 2 (tips to root) the subtree sums of the
+    inertia ``Y``, its rate and the net wrenches; per dof the eight 6-vectors of
+    ``chain.rnea_derivatives``' notes; then one dot product per pair of dofs on a common path
+    to the root.
+
+    Args: as ``rnea_columns``; ``once`` as ``aba_columns``' (each body's pass-1 values, its
+        subtree sums and each dof's terms pass through it).
+    Returns: the ``3 nv^2`` entries, row-major, in that order."""
+    g = tuple(param(top.size - 3 + k) for k in range(3))
+    z = 0.0 * q(0)
+    zero3 = (z, z, z)
+    a0 = (zero3, (-g[0], -g[1], -g[2]))
+    armature = lambda i: param(WIDTH * top.nbodies + i)
+    local = [_free_pose(top, param, q, b) if top.joint_types[b] == FREE
+             else _joint_pose(top, param, q, b) for b in range(top.nbodies)]
+    world = (tuple(z + float(i == j) for i in range(3) for j in range(3)),
+             soa.scale(-1.0, local[0][1]))
+    X, v, a, moving, dofs, sums = {}, {}, {}, {}, {}, {}
+    for b in range(top.nbodies):
+        parent, o = top.parents[b], top.v_offsets[b]
+        Rp, pp = world if parent < 0 else X[parent]
+        v_p, a_p = ((zero3, zero3), a0) if parent < 0 else (v[parent], a[parent])
+        X[b] = soa.mm(Rp, local[b][0]), soa.add(pp, soa.mv(Rp, local[b][1]))
+        if top.joint_types[b] == FREE:  # a root: S = 1, and v x vJ = v x v = 0
+            v[b] = soa.motion_to_parent(X[b], _free_motion(top, qd, b))
+            a[b] = soa.motion_to_parent(X[b], soa.spatial_add(
+                soa.motion_to_child(X[b], a0), _free_motion(top, qdd, b)))
+            dofs[b] = list(enumerate(_free_axes(X[b]), o))
+        else:
+            J = soa.motion_to_parent(X[b], _joint_motion(top, param, b, 1.0))
+            vJ = soa.scale(qd(o), J[0]), soa.scale(qd(o), J[1])
+            v[b] = soa.spatial_add(v_p, vJ)
+            a[b] = soa.spatial_add(soa.spatial_add(a_p, (soa.scale(qdd(o), J[0]),
+                                                         soa.scale(qdd(o), J[1]))),
+                                   soa.cross_motion(v[b], vJ))
+            dofs[b] = [(o, J)]
+        X[b], v[b], a[b] = once((X[b], v[b], a[b]))
+        moving[b] = v_p, a_p
+        inertia = (param(WIDTH * b + OFFSET["m"][0]), _field(param, b, "h"), _field(param, b, "I"))
+        Y = soa.inertia_to_parent(X[b], inertia)
+        fe = None if f_ext is None else (tuple(f_ext(b, k) for k in range(3)),
+                                         tuple(f_ext(b, 3 + k) for k in range(3)))
+        f, h = chain._net_wrench(Y, v[b], a[b], X[b], fe)
+        sums[b] = (Y, chain._inertia_rate(Y, v[b]), h, f)
+    for b in reversed(range(top.nbodies)):
+        sums[b] = once(sums[b])  # final: its subtree is done
+        if top.parents[b] >= 0:
+            p = top.parents[b]
+            sums[p] = jax.tree_util.tree_map(lambda x, y: x + y, sums[p], sums[b])
+
+    terms = {}  # dof -> (J, G, P, Q, dF_v, dA_q, dV, dA_v)
+    for b in range(top.nbodies):
+        Y, rate, H, f = sums[b]
+        v_p, a_p = moving[b]
+        for d, J in dofs[b]:
+            dV = soa.cross_motion(v_p, J)
+            dAq = soa.spatial_add(soa.cross_motion(a_p, J), soa.cross_motion(v_p, dV))
+            dAv = soa.spatial_add(soa.cross_motion(v[b], J), dV)
+            G = soa.spatial_add(soa.spatial_add(chain._rate_times(rate, H, dV),
+                                                soa.inertia_times(Y, dAq)),
+                                soa.cross_force(J, f))
+            terms[d] = once((J, G, soa.inertia_times(Y, J), chain._rate_times(rate, H, J, -1.0),
+                             soa.spatial_add(chain._rate_times(rate, H, J),
+                                             soa.inertia_times(Y, dAv)),
+                             dAq, dV, dAv))
+
+    dot = soa.spatial_dot
+    dq, dv, M = ([[z] * top.nv for _ in range(top.nv)] for _ in range(3))
+    for bl in range(top.nbodies):
+        for l, _ in dofs[bl]:
+            Jl, Gl, Pl, Ql, dFvl = terms[l][:5]
+            j = bl
+            while j >= 0:  # dof l's body and its ancestors
+                for k, _ in dofs[j]:
+                    Jk, dAqk, dVk, dAvk = terms[k][0], *terms[k][5:]
+                    dq[k][l] = dot(Jk, Gl)
+                    dv[k][l] = dot(Jk, dFvl)
+                    if j != bl:  # l below k
+                        dq[l][k] = dot(Pl, dAqk) + dot(Ql, dVk)
+                        dv[l][k] = dot(Pl, dAvk) + dot(Ql, Jk)
+                    if k <= l:
+                        M[k][l] = M[l][k] = dot(Jk, Pl)
+                j = top.parents[j]
+    for b in range(top.nbodies):
+        o = top.v_offsets[b]
+        if top.joint_types[b] == FREE:
+            # Within the joint's own 6x6 block the J x* f term is left out; the armature's
+            # velocity term arm (w x u) on the linear dofs: d/dw = -arm [u]x, d/du = arm [w]x.
+            f = sums[b][3]
+            for m, Jm in dofs[b]:
+                for n, Jn in dofs[b]:
+                    dq[m][n] = dq[m][n] - dot(Jm, soa.cross_force(Jn, f))
+            w, u = _free_motion(top, qd, b)
+            Su, Sw = soa.skew(u), soa.skew(w)
+            for r in range(3):
+                for c in range(3):
+                    dv[o + 3 + r][o + c] = dv[o + 3 + r][o + c] - armature(o + 3 + r) * Su[3 * r + c]
+                    dv[o + 3 + r][o + 3 + c] = (dv[o + 3 + r][o + 3 + c]
+                                                + armature(o + 3 + r) * Sw[3 * r + c])
+        for d, _ in dofs[b]:
+            M[d][d] = M[d][d] + armature(d)
+    return [x for rows in (dq, dv, M) for row in rows for x in row]
+
+
 # ---- the two programs ---------------------------------------------------------------------
 
 
@@ -431,6 +552,22 @@ def _run(generate, model: Model, inputs: dict, width: int, impl: str, block: int
     return _pallas(generate, params, inputs, width, block, interpret, name)
 
 
+def _once(top: Topology, param, on_xla: bool):
+    """``soa.computed_once`` on XLA (a Pallas kernel interpreted runs there too), where it keeps
+    XLA from copying a shared value into every consumer; the identity in the GPU kernel."""
+    if not on_xla:
+        return lambda t: t
+    one = param(top.size - 1) * 0.0 + 1.0  # gravity's z: an input, not a constant
+    return lambda t: soa.computed_once(t, one)
+
+
+def _wrenches(cols):
+    """``(body, k) -> column`` of the flattened ``f_ext`` input, or None without one."""
+    if "f_ext" not in cols:
+        return None
+    return lambda b, k: cols["f_ext"](6 * b + k)
+
+
 def inverse_dynamics(model: Model, q, qd, qdd, f_ext=None, *, impl: str = "pallas",
                      block: int = 128, interpret: bool = False):
     """Batched ``dynamics.inverse_dynamics`` (Pinocchio's ``rnea``): (B, nq), (B, nv), (B, nv)
@@ -438,13 +575,8 @@ def inverse_dynamics(model: Model, q, qd, qdd, f_ext=None, *, impl: str = "palla
     (module notes); ``interpret`` runs the Pallas kernel without a GPU."""
     top = Topology.of(model)
     inputs = _states(top, q=q, qd=qd, qdd=qdd, f_ext=f_ext)
-
-    def generate(param, cols):
-        fe = None
-        if "f_ext" in cols:
-            fe = lambda b, k: cols["f_ext"](6 * b + k)
-        return rnea_columns(top, param, cols["q"], cols["qd"], cols["qdd"], fe)
-
+    generate = lambda param, cols: rnea_columns(top, param, cols["q"], cols["qd"], cols["qdd"],
+                                                _wrenches(cols))
     return _run(generate, model, inputs, top.nv, impl, block, interpret,
                 f"jaxdyn_rnea_{top.nbodies}b")
 
@@ -466,64 +598,185 @@ def forward_dynamics(model: Model, q, qd, tau, f_ext=None, *, impl: str = "palla
     [, (B, nbodies, 6)] -> qdd (B, nv), armature included."""
     top = Topology.of(model)
     inputs = _states(top, q=q, qd=qd, tau=tau, f_ext=f_ext)
-    on_xla = impl == "xla" or interpret
-
-    def generate(param, cols):
-        fe = None
-        if "f_ext" in cols:
-            fe = lambda b, k: cols["f_ext"](6 * b + k)
-        one = param(top.size - 1) * 0.0 + 1.0  # gravity's z: an input, not a constant
-        once = (lambda t: soa.computed_once(t, one)) if on_xla else (lambda t: t)
-        return aba_columns(top, param, cols["q"], cols["qd"], cols["tau"], fe, once)
+    generate = lambda param, cols: aba_columns(
+        top, param, cols["q"], cols["qd"], cols["tau"], _wrenches(cols),
+        _once(top, param, impl == "xla" or interpret))
 
     return _run(generate, model, inputs, top.nv, impl, block, interpret,
                 f"jaxdyn_aba_{top.nbodies}b")
 
 
+def inverse_dynamics_derivatives(model: Model, q, qd, qdd, f_ext=None, *,
+                                 impl: str = "pallas", block: int = 128,
+                                 interpret: bool = False):
+    """Batched ``derivatives.inverse_dynamics_derivatives`` (Pinocchio's
+    ``computeRNEADerivatives``): (B, nq), (B, nv), (B, nv) [, (B, nbodies, 6), held fixed] ->
+    (d tau / d q (B, nv, nv) in q's tangent space, d tau / d qd (B, nv, nv),
+    d tau / d qdd = M (B, nv, nv)), armature included, in one kernel
+    (``rnea_derivative_columns``)."""
+    top = Topology.of(model)
+    inputs = _states(top, q=q, qd=qd, qdd=qdd, f_ext=f_ext)
+    nv = top.nv
+    generate = lambda param, cols: rnea_derivative_columns(
+        top, param, cols["q"], cols["qd"], cols["qdd"], _wrenches(cols),
+        _once(top, param, impl == "xla" or interpret))
+    out = _run(generate, model, inputs, 3 * nv * nv, impl, block, interpret,
+               f"jaxdyn_rnea_derivatives_{top.nbodies}b")
+    return tuple(out.reshape(out.shape[0], 3, nv, nv).swapaxes(0, 1))
+
+
 #: The batched kernels by name: ``(model, *states, impl=, interpret=)``.
 BATCHED = {"inverse_dynamics": inverse_dynamics, "mass_matrix": mass_matrix,
-           "forward_dynamics": forward_dynamics}
+           "forward_dynamics": forward_dynamics,
+           "inverse_dynamics_derivatives": inverse_dynamics_derivatives}
 
 
 # ---- one state, as the public functions take it ----------------------------------------------
+#
+# Each public function of ONE state becomes ``_one_state(name, ...)``: a ``custom_vmap`` (its
+# ``jax.vmap`` runs the batched kernel once) under a ``custom_jvp`` whose tangents are exact
+# and linear in the input tangents, so reverse mode transposes them:
+#
+# * inverse dynamics: ``d tau = dID/dq dq + dID/dqd dqd + M dqdd``, the three matrices from the
+#   fused derivative kernel (``inverse_dynamics_derivatives``);
+# * forward dynamics: ``d qdd = M^-1 (d tau - dID/dq dq - dID/dqd dqd)``, the same kernel at
+#   ``qdd = FD(q, qd, tau)`` (the implicit function theorem on ``ID(q, qd, FD) = tau``), M
+#   factored in plain JAX (``linalg.cholesky``);
+# * the rest (the mass matrix; tangents of the model's numbers and of ``f_ext``; the derivative
+#   kernel's own, i.e. second derivatives): ``jax.jvp`` of ``reference``, the same function by
+#   the chain kernels. (Autodiff of the unrolled code from outside, measured on the CPU: 24-46 s
+#   to compile a 10-body tree's jacfwd and grad when the model is a jit argument, as every one
+#   of its numbers is sliced apart.)
 
 
 def _batched(name: str, impl: str, interpret: bool, model, *states):
     return BATCHED[name](model, *states, impl=impl, interpret=interpret)
 
 
+def _first(tree):
+    return jax.tree_util.tree_map(lambda x: x[0], tree)
+
+
 def _xla_one(name: str, model, *states):
     add = lambda x: None if x is None else x[None]
-    return _batched(name, "xla", False, model, *map(add, states))[0]
+    return _first(_batched(name, "xla", False, model, *map(add, states)))
 
 
 @functools.cache
-def _one_state(name: str, impl: str, interpret: bool, reference):
-    """``(model, *state) -> result`` of ONE state (``BATCHED[name]``'s) whose ``jax.vmap`` runs
-    the batched kernel once (``custom_vmap``) and whose derivatives are exact: ``custom_jvp``
-    gives the forward-mode derivative of ``reference`` (the same function by the chain
-    kernels), linear in the tangents, so reverse mode transposes it. (Autodiff of the unrolled
-    code itself, measured on the CPU: 24-46 s to compile a 10-body tree's jacfwd and grad when
-    the model is a jit argument, as every one of its numbers is sliced apart; fused derivative
-    kernels are to come.)"""
+def _vmappable(name: str, impl: str, interpret: bool):
+    """``BATCHED[name]`` of ONE state, whose ``jax.vmap`` is one call of the batched kernel (a
+    ``vmap`` over the model's numbers takes the same code on XLA: the kernel reads one set)."""
 
     @jax.custom_batching.custom_vmap
     def one(model, *states):
         add = lambda x: None if x is None else x[None]
-        return _batched(name, impl, interpret, model, *map(add, states))[0]
+        return _first(_batched(name, impl, interpret, model, *map(add, states)))
 
     @one.def_vmap
     def one_vmap(axis_size, in_batched, model, *states):
         model_b, *state_b = in_batched
         if any(jax.tree_util.tree_leaves(model_b)):
-            # A vmap over the model's numbers: every state has its own parameters, which the
-            # kernel does not take; the same code on XLA does.
             axes = jax.tree_util.tree_map(lambda b: 0 if b else None, tuple(in_batched))
-            return jax.vmap(functools.partial(_xla_one, name), in_axes=axes,
-                            axis_size=axis_size)(model, *states), True
-        full = lambda x, b: x if b or x is None else jnp.broadcast_to(x, (axis_size,) + x.shape)
-        states = [full(x, b) for x, b in zip(states, state_b)]
-        return _batched(name, impl, interpret, model, *states), True
+            out = jax.vmap(functools.partial(_xla_one, name), in_axes=axes,
+                           axis_size=axis_size)(model, *states)
+        else:
+            full = lambda x, b: (x if b or x is None
+                                 else jnp.broadcast_to(x, (axis_size,) + x.shape))
+            out = _batched(name, impl, interpret, model,
+                           *(full(x, b) for x, b in zip(states, state_b)))
+        return out, jax.tree_util.tree_map(lambda _: True, out)
+
+    return one
+
+
+def _is_zero(tangent) -> bool:
+    """Whether a (pytree) tangent is all symbolic zeros (None: an absent argument)."""
+    return all(isinstance(t, SymbolicZero) for t in jax.tree_util.tree_leaves(
+        tangent, is_leaf=lambda t: isinstance(t, SymbolicZero)))
+
+
+def _reference_tangent(reference, primals, tangents, which):
+    """``jax.jvp`` of ``reference(*primals)`` in the arguments ``which`` (the others held), or
+    None where their tangents are all zero."""
+    which = [i for i in which if not _is_zero(tangents[i])]
+    if not which:
+        return None
+
+    def partial_reference(*xs):
+        args = list(primals)
+        for i, x in zip(which, xs):
+            args[i] = x
+        return reference(*args)
+
+    dense = tuple(jax.tree_util.tree_map(dense_tangent, primals[i], tangents[i],
+                                         is_leaf=lambda t: t is None) for i in which)
+    return jax.jvp(partial_reference, tuple(primals[i] for i in which), dense)[1]
+
+
+def _times(J, tangent):
+    """``J @ tangent``, or None for a symbolic zero."""
+    return None if isinstance(tangent, SymbolicZero) else J @ tangent.astype(J.dtype)
+
+
+def _sum(like, *terms):
+    terms = [t for t in terms if t is not None]
+    return functools.reduce(jnp.add, terms) if terms else jnp.zeros_like(like)
+
+
+@functools.cache
+def _partials_of(reference):
+    """The partials of ``reference`` (inverse dynamics) in (q, qd, qdd) by ``jax.jacfwd``: the
+    derivative kernel's own derivatives (second order)."""
+    def partials(model, q, qd, qdd, f_ext):
+        return tuple(jax.jacfwd(reference, argnums=k)(model, q, qd, qdd, f_ext)
+                     for k in (1, 2, 3))
+    return partials
+
+
+def _inverse_dynamics_tangent(kernel, reference, primals, tangents, tau):
+    model, q, qd, qdd, f_ext = primals
+    terms = [_reference_tangent(reference, primals, tangents, (0, 4))]
+    if not all(isinstance(t, SymbolicZero) for t in tangents[1:4]):
+        partials = kernel("inverse_dynamics_derivatives")(model, q, qd, qdd, f_ext)
+        terms += [_times(J, t) for J, t in zip(partials, tangents[1:4])]
+    return _sum(tau, *terms)
+
+
+def _forward_dynamics_tangent(kernel, reference, primals, tangents, qdd):
+    model, q, qd, tau, f_ext = primals
+    dq, dqd, dtau = tangents[1:4]
+    d_dq, d_dqd, M = kernel("inverse_dynamics_derivatives")(model, q, qd, qdd, f_ext)
+    # ID's tangent at qdd with qdd held: the model's numbers and f_ext (reference), q and qd.
+    held = _reference_tangent(reference, (model, q, qd, qdd, f_ext), tangents, (0, 4))
+    dID = _sum(qdd, held, _times(d_dq, dq), _times(d_dqd, dqd))
+    rhs = -dID if isinstance(dtau, SymbolicZero) else dtau.astype(qdd.dtype) - dID
+    return linalg.cho_solve(linalg.cholesky(M), rhs)
+
+
+def _reference_rule(kernel, reference, primals, tangents, out):
+    return _reference_tangent(reference, primals, tangents, range(len(primals)))
+
+
+#: The tangent rule of each one-state function: ``(kernel, reference, primals, tangents, out)
+#: -> tangent of out``, with ``kernel(name)`` the one-state function ``name`` on the same path.
+TANGENT_RULES = {"inverse_dynamics": _inverse_dynamics_tangent,
+                 "forward_dynamics": _forward_dynamics_tangent,
+                 "mass_matrix": _reference_rule,
+                 "inverse_dynamics_derivatives": _reference_rule}
+
+
+@functools.cache
+def _one_state(name: str, impl: str, interpret: bool, reference):
+    """``(model, *state) -> result`` of ONE state by ``BATCHED[name]``: batched by
+    ``_vmappable``, differentiated by ``TANGENT_RULES[name]`` (section notes). ``reference``:
+    the same function by other kernels (inverse dynamics for ``"forward_dynamics"`` and
+    ``"inverse_dynamics"``)."""
+    one = _vmappable(name, impl, interpret)
+    rule = TANGENT_RULES[name]
+
+    def kernel(other):
+        ref = _partials_of(reference) if other == "inverse_dynamics_derivatives" else reference
+        return _one_state(other, impl, interpret, ref)
 
     @jax.custom_jvp
     def differentiable(model, *states):
@@ -531,9 +784,8 @@ def _one_state(name: str, impl: str, interpret: bool, reference):
 
     @functools.partial(differentiable.defjvp, symbolic_zeros=True)
     def differentiable_jvp(primals, tangents):
-        dense = jax.tree_util.tree_map(dense_tangent, primals, tangents,
-                                       is_leaf=lambda t: t is None)
-        return one(*primals), jax.jvp(reference, primals, dense)[1]
+        out = one(*primals)
+        return out, rule(kernel, reference, primals, tangents, out)
 
     return differentiable
 
@@ -543,7 +795,7 @@ def inverse_dynamics_one(model: Model, q, qd, qdd, f_ext=None, *, reference,
     """``dynamics.inverse_dynamics`` of ONE state (nq,), (nv,), (nv,) [, (nbodies, 6)] by the
     fused kernel: under ``jax.vmap`` the batch runs as one kernel call; ``jax.jvp``,
     ``jax.grad`` and ``jax.jacfwd`` are exact (``_one_state``). ``reference``: the same
-    function of ``(model, q, qd, qdd, f_ext)`` by other kernels, for the derivatives."""
+    function of ``(model, q, qd, qdd, f_ext)`` by other kernels."""
     return _one_state("inverse_dynamics", impl, interpret, reference)(model, q, qd, qdd, f_ext)
 
 
@@ -557,5 +809,14 @@ def mass_matrix_one(model: Model, q, *, reference, impl: str = "pallas",
 def forward_dynamics_one(model: Model, q, qd, tau, f_ext=None, *, reference,
                          impl: str = "pallas", interpret: bool = False):
     """``dynamics.forward_dynamics`` of ONE state by the fused kernel (as
-    ``inverse_dynamics_one``); ``reference(model, q, qd, tau, f_ext)`` gives its derivatives."""
+    ``inverse_dynamics_one``); ``reference(model, q, qd, qdd, f_ext)``: INVERSE dynamics by
+    other kernels, for the tangents of the model's numbers and of ``f_ext``."""
     return _one_state("forward_dynamics", impl, interpret, reference)(model, q, qd, tau, f_ext)
+
+
+def inverse_dynamics_derivatives_one(model: Model, q, qd, qdd, f_ext=None, *, reference,
+                                     impl: str = "pallas", interpret: bool = False):
+    """``inverse_dynamics_derivatives``' three matrices for ONE state (``d/dq`` in q's
+    coordinates); ``reference``: inverse dynamics by other kernels (second derivatives)."""
+    return _one_state("inverse_dynamics_derivatives", impl, interpret,
+                      _partials_of(reference))(model, q, qd, qdd, f_ext)
