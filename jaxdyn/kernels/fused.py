@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 from jax.custom_derivatives import SymbolicZero
 
-from .. import linalg, soa
+from .. import linalg, soa, spatial
 from ..cores import dense_tangent
 from ..model import FREE, PRISMATIC, Model
 from . import chain
@@ -454,10 +454,10 @@ def rnea_derivative_columns(top: Topology, param, q, qd, qdd, f_ext=None,
             w, u = _free_motion(top, qd, b)
             Su, Sw = soa.skew(u), soa.skew(w)
             for r in range(3):
+                arm, row = armature(o + 3 + r), dv[o + 3 + r]
                 for c in range(3):
-                    dv[o + 3 + r][o + c] = dv[o + 3 + r][o + c] - armature(o + 3 + r) * Su[3 * r + c]
-                    dv[o + 3 + r][o + 3 + c] = (dv[o + 3 + r][o + 3 + c]
-                                                + armature(o + 3 + r) * Sw[3 * r + c])
+                    row[o + c] = row[o + c] - arm * Su[3 * r + c]
+                    row[o + 3 + c] = row[o + 3 + c] + arm * Sw[3 * r + c]
         for d, _ in dofs[b]:
             M[d][d] = M[d][d] + armature(d)
     return [x for rows in (dq, dv, M) for row in rows for x in row]
@@ -723,14 +723,62 @@ def _sum(like, *terms):
     return functools.reduce(jnp.add, terms) if terms else jnp.zeros_like(like)
 
 
+def _quaternion_product_matrix(Q):
+    """(4, 4) ``L`` with ``Q (x) P = L P``, quaternions (w, x, y, z)."""
+    w, x, y, z = Q
+    return jnp.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]])
+
+
+def tangent_to_coordinates(top: Topology, q):
+    """(nq, nv) ``D``: the coordinate change ``dq = D de`` of a tangent step ``de`` of
+    ``joints.integrate_configuration`` at ``e = 0`` (q (nq,), one state). 1-dof joints: 1;
+    free joints: ``dp = R du`` and ``dQ = Q (x) (0, dw) / 2``."""
+    D = jnp.zeros((top.nq, top.nv), q.dtype)
+    for b in range(top.nbodies):
+        o, oq = top.v_offsets[b], top.q_offsets[b]
+        if top.joint_types[b] != FREE:
+            D = D.at[oq, o].set(1.0)
+            continue
+        Q = q[oq + 3:oq + 7]
+        D = D.at[oq:oq + 3, o + 3:o + 6].set(spatial.quat_to_matrix(Q))
+        D = D.at[oq + 3:oq + 7, o:o + 3].set(_quaternion_product_matrix(Q)[:, 1:] / 2)
+    return D
+
+
+def coordinates_to_tangent(top: Topology, q):
+    """(nv, nq) ``G``: the tangent ``de = G dq`` of a coordinate change (``G D = 1``; ``G``
+    drops a quaternion's change of length, which no kernel sees): free joints
+    ``du = R^T dp`` and ``dw = 2 vec(conj(Q) (x) dQ) / |Q|^2``."""
+    G = jnp.zeros((top.nv, top.nq), q.dtype)
+    for b in range(top.nbodies):
+        o, oq = top.v_offsets[b], top.q_offsets[b]
+        if top.joint_types[b] != FREE:
+            G = G.at[o, oq].set(1.0)
+            continue
+        Q = q[oq + 3:oq + 7]
+        conj = Q * jnp.array([1.0, -1.0, -1.0, -1.0], q.dtype)
+        G = G.at[o + 3:o + 6, oq:oq + 3].set(spatial.quat_to_matrix(Q).T)
+        G = G.at[o:o + 3, oq + 3:oq + 7].set(
+            2 * _quaternion_product_matrix(conj)[1:] / jnp.sum(Q * Q))
+    return G
+
+
 @functools.cache
 def _partials_of(reference):
-    """The partials of ``reference`` (inverse dynamics) in (q, qd, qdd) by ``jax.jacfwd``: the
-    derivative kernel's own derivatives (second order)."""
+    """The partials of ``reference`` (inverse dynamics) as the derivative kernel gives them
+    (``d/dq`` in the tangent space), by ``jax.jacfwd``: that kernel's own derivatives."""
     def partials(model, q, qd, qdd, f_ext):
-        return tuple(jax.jacfwd(reference, argnums=k)(model, q, qd, qdd, f_ext)
-                     for k in (1, 2, 3))
+        jac = lambda k: jax.jacfwd(reference, argnums=k)(model, q, qd, qdd, f_ext)
+        return jac(1) @ tangent_to_coordinates(Topology.of(model), q), jac(2), jac(3)
     return partials
+
+
+def _state_tangents(model, q, tangents):
+    """The tangents of (q, qd, qdd or tau), with q's moved into its tangent space."""
+    dq, dv, da = tangents
+    if not isinstance(dq, SymbolicZero):
+        dq = coordinates_to_tangent(Topology.of(model), q) @ dq.astype(q.dtype)
+    return dq, dv, da
 
 
 def _inverse_dynamics_tangent(kernel, reference, primals, tangents, tau):
@@ -738,13 +786,14 @@ def _inverse_dynamics_tangent(kernel, reference, primals, tangents, tau):
     terms = [_reference_tangent(reference, primals, tangents, (0, 4))]
     if not all(isinstance(t, SymbolicZero) for t in tangents[1:4]):
         partials = kernel("inverse_dynamics_derivatives")(model, q, qd, qdd, f_ext)
-        terms += [_times(J, t) for J, t in zip(partials, tangents[1:4])]
+        terms += [_times(J, t) for J, t in
+                  zip(partials, _state_tangents(model, q, tangents[1:4]))]
     return _sum(tau, *terms)
 
 
 def _forward_dynamics_tangent(kernel, reference, primals, tangents, qdd):
     model, q, qd, tau, f_ext = primals
-    dq, dqd, dtau = tangents[1:4]
+    dq, dqd, dtau = _state_tangents(model, q, tangents[1:4])
     d_dq, d_dqd, M = kernel("inverse_dynamics_derivatives")(model, q, qd, qdd, f_ext)
     # ID's tangent at qdd with qdd held: the model's numbers and f_ext (reference), q and qd.
     held = _reference_tangent(reference, (model, q, qd, qdd, f_ext), tangents, (0, 4))
@@ -784,7 +833,7 @@ def _one_state(name: str, impl: str, interpret: bool, reference):
 
     @functools.partial(differentiable.defjvp, symbolic_zeros=True)
     def differentiable_jvp(primals, tangents):
-        out = one(*primals)
+        out = differentiable(*primals)  # itself, so that higher orders take these rules too
         return out, rule(kernel, reference, primals, tangents, out)
 
     return differentiable
@@ -816,7 +865,8 @@ def forward_dynamics_one(model: Model, q, qd, tau, f_ext=None, *, reference,
 
 def inverse_dynamics_derivatives_one(model: Model, q, qd, qdd, f_ext=None, *, reference,
                                      impl: str = "pallas", interpret: bool = False):
-    """``inverse_dynamics_derivatives``' three matrices for ONE state (``d/dq`` in q's
-    coordinates); ``reference``: inverse dynamics by other kernels (second derivatives)."""
+    """``derivatives.inverse_dynamics_derivatives`` (its three (nv, nv) matrices, ``d/dq`` in
+    q's tangent space) of ONE state by the fused kernel (as ``inverse_dynamics_one``);
+    ``reference``: inverse dynamics by other kernels (for second derivatives)."""
     return _one_state("inverse_dynamics_derivatives", impl, interpret,
                       _partials_of(reference))(model, q, qd, qdd, f_ext)
