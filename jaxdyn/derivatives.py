@@ -24,7 +24,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from . import compute, cores, kernels, linalg
+from . import compute, cores, dynamics, kernels, linalg
 from .checks import check_external_forces, check_state
 from .dynamics import forward_dynamics, free_armature_forces, mass_matrix, rigid_body_forces
 from .joints import integrate_configuration
@@ -33,7 +33,13 @@ from .model import Model
 
 def _rnea_partials(model: Model, q, qd, qdd, f_ext):
     """(d ID / d q (tangent), d ID / d qd, M(q)), each (nv, nv): the analytical recursions
-    where the chain kernels apply, else forward-mode autodiff and the CRBA."""
+    where the chain kernels apply (on the fused kernel where the compute options pick it),
+    else forward-mode autodiff and the CRBA."""
+    path = compute.kernel_path()
+    if kernels.supports(model) and path != "chain":
+        return kernels.fused.inverse_dynamics_derivatives_one(
+            model, q, qd, qdd, f_ext, impl="xla" if path == "fused-xla" else "pallas",
+            interpret=compute.pallas_interpret(), reference=dynamics.chain_inverse_dynamics)
     if kernels.supports(model):
         dq, dqd, M = kernels.rnea_derivatives(model, q, qd, qdd, f_ext)
         if model.has_floating_base:  # the free joints' armature velocity term

@@ -145,10 +145,10 @@ def _fused_inverse_dynamics(model: Model, q, qd, qdd, f_ext):
         return None
     return kernels.fused.inverse_dynamics_one(
         model, q, qd, qdd, f_ext, impl="xla" if path == "fused-xla" else "pallas",
-        interpret=compute.pallas_interpret(), reference=_chain_inverse_dynamics)
+        interpret=compute.pallas_interpret(), reference=chain_inverse_dynamics)
 
 
-def _chain_inverse_dynamics(model: Model, q, qd, qdd, f_ext):
+def chain_inverse_dynamics(model: Model, q, qd, qdd, f_ext):
     """``inverse_dynamics`` by the chain kernels (the fused path's derivatives in the model)."""
     return rigid_body_forces(model, q, qd, qdd, f_ext) + model.armature * qdd
 
@@ -258,7 +258,7 @@ def forward_dynamics(model: Model, q, qd, tau, f_ext=None):
     if path != "chain" and kernels.supports(model):
         return kernels.fused.forward_dynamics_one(
             model, q, qd, tau, f_ext, impl="xla" if path == "fused-xla" else "pallas",
-            interpret=compute.pallas_interpret(), reference=_chain_inverse_dynamics)
+            interpret=compute.pallas_interpret(), reference=chain_inverse_dynamics)
     return _chain_forward_dynamics(model, q, qd, tau, f_ext)
 
 
