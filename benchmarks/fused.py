@@ -4,7 +4,9 @@ one GPU: the same states, in one process, medians of repeats.
     python -m benchmarks.fused --robots panda,talos --batches 65536,1048576 --out f.json
 
 For each robot, dtype and kernel (``--kernels``: inverse dynamics, with the reverse-mode
-gradient of a loss through it as ``grad-*``, and the mass matrix): the fused results against
+gradient of a loss through it as ``grad-*``, the mass matrix, forward dynamics (and its
+gradient), and ``inverse_dynamics_derivatives`` / ``forward_dynamics_derivatives``, the
+three matrices stacked): the fused results against
 the chain kernels' (``jax.vmap`` of the public function) on 4096 states (max relative error),
 then each variant's compile seconds
 (``jit(f).lower(...).compile()``) and median run seconds: ``chain``, ``fused-xla``,
@@ -63,6 +65,18 @@ def variants(model, blocks, kernel):
                                                                            impl="xla")}
         batched = lambda b: lambda q, qd, qdd, tau: fused.forward_dynamics(model, q, qd, tau,
                                                                            block=b)
+    elif kernel == "inverse_dynamics_derivatives":
+        one = lambda m: jax.vmap(lambda q, qd, qdd, tau: jnp.stack(
+            jaxdyn.inverse_dynamics_derivatives(m, q, qd, qdd)))
+        stacked = lambda impl, b=128: lambda q, qd, qdd, tau: jnp.stack(
+            fused.inverse_dynamics_derivatives(model, q, qd, qdd, impl=impl, block=b), 1)
+        out = {"chain": one(chain), "public-fused": one(pallas), "fused-xla": stacked("xla")}
+        batched = lambda b: stacked("pallas", b)
+    elif kernel == "forward_dynamics_derivatives":
+        one = lambda m: jax.vmap(lambda q, qd, qdd, tau: jnp.stack(
+            jaxdyn.forward_dynamics_derivatives(m, q, qd, tau)))
+        out = {"chain": one(chain), "public-fused": one(pallas)}
+        batched = None
     else:
         one = lambda m: jax.vmap(lambda q, qd, qdd, tau: jaxdyn.inverse_dynamics(m, q, qd, qdd))
         grad = lambda m: jax.vmap(jax.grad(lambda q, qd, qdd, tau: jnp.sum(
@@ -74,15 +88,19 @@ def variants(model, blocks, kernel):
                                                                            impl="xla")}
         batched = lambda b: lambda q, qd, qdd, tau: fused.inverse_dynamics(model, q, qd, qdd,
                                                                            block=b)
-    for b in blocks:
+    for b in blocks if batched else ():
         out[f"fused-pallas-b{b}"] = batched(b)
     return out
 
 
 def state_bytes(model, dtype, kernel) -> int:
     """Inputs read and outputs written once: q, qd, qdd and tau (ID); q, qd, tau and qdd (FD);
-    q and M (M)."""
-    n = model.nq + model.nv ** 2 if kernel == "mass_matrix" else model.nq + 3 * model.nv
+    q and M (M); q, qd, qdd (or tau) and three (nv, nv) matrices (derivatives)."""
+    n = model.nq + 3 * model.nv
+    if kernel == "mass_matrix":
+        n = model.nq + model.nv ** 2
+    elif kernel.endswith("_derivatives"):
+        n = model.nq + 2 * model.nv + 3 * model.nv ** 2
     return n * np.dtype(dtype).itemsize
 
 
@@ -149,6 +167,8 @@ def main(argv=None):
                         mjx_states = [np.asarray(x) for x in common.random_states(model64, batch)]
                         out = bench.bench_mjx(model64, kernel, mjx_states, dtype,
                                               a.repeats)
+                        if out is None:  # MJX has no such function
+                            raise LookupError(f"no MJX {kernel}")
                         rows.append(dict(robot=robot, kernel=kernel, dtype=dtype_name, batch=batch,
                                          variant="mjx",
                                          compile_s=out[0], run_s=out[1],

@@ -15,9 +15,10 @@ measurements):
 * ``kernels``: which batched kernels take the models of 1-dof joints and free roots
   (``jaxdyn.kernels``): ``"chain"`` (one ``lax.scan`` per pass; the default), ``"fused"``
   (the tree unrolled into one Pallas kernel per block of states, meant for GPUs; in interpret
-  mode on a CPU, for tests), ``"fused-xla"`` (the same unrolled code left to XLA). Only
-  ``inverse_dynamics``, ``bias_forces`` and ``gravity_forces`` have fused kernels so far, and
-  they become the GPUs' default once measured there (``BACKEND_KERNELS``).
+  mode on a CPU, for tests), ``"fused-xla"`` (the same unrolled code left to XLA). The
+  fused kernels serve ``inverse_dynamics`` (and the bias and gravity forces), ``mass_matrix``,
+  ``forward_dynamics`` and both derivative functions (and the derivative rules of the first
+  three); they become the GPUs' default once measured there (``BACKEND_KERNELS``).
 
 They are a model's static field ``Model.compute = (products, strategy, kernels)``, so a model with
 other options is another jit cache entry (a change recompiles; nothing global is mutated):

@@ -136,10 +136,9 @@ def test_blocks_masks_and_the_direct_call(dtype=np.float32):
 
 def test_derivatives_and_vmap_over_the_model(dtype=np.float64):
     """jacfwd (of ID and M), grad (in the state and in the model's numbers) and vmap over the
-    model's numbers
-    through the fused path's custom rules (jaxdyn.kernels.fused._one_state) equal the chain
-    kernels'."""
-    model = get("chain_two_free", dtype)
+    model's numbers through the fused path's custom rules (jaxdyn.kernels.fused._one_state:
+    the Pallas derivative kernel, interpreted) equal the chain kernels'."""
+    model = get("chain_three", dtype)
     q, qd, qdd, _ = stacked_states(model, range(3), dtype)
 
     def loss(m, q, qd, qdd):
@@ -180,6 +179,98 @@ def test_forward_dynamics_derivatives_and_vmap(dtype=np.float64):
     got = both(model.with_compute(kernels="fused-xla"))
     for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
         assert_close(a, b, dtype)
+
+
+#: The RNEA derivative kernel on the trees of every path (1-dof roots, branches, free roots:
+#: their own 6x6 block and the armature's velocity term; prismatic joints) and an arm; the
+#: Pallas kernel (interpreted) on two of them.
+DERIVATIVE_CASES = [pytest.param(k, d, id=f"{k}-{d.__name__}", marks=m) for k, d, m in (
+    ("chain_branchy", np.float64, ()), ("chain_floating", np.float64, ()),
+    ("planar_2r", np.float32, ()), ("chain_two_free", np.float32, pytest.mark.slow),
+    ("panda", np.float64, pytest.mark.slow))]
+DERIVATIVE_PALLAS = {("chain_branchy", np.float64), ("planar_2r", np.float32)}
+
+
+@pytest.mark.parametrize("kind, dtype", DERIVATIVE_CASES)
+def test_fused_derivative_kernel_matches_the_chain_kernels(kind, dtype):
+    """``fused.inverse_dynamics_derivatives`` (d tau / dq in the tangent space, d tau / dqd, M)
+    with wrenches against ``jaxdyn.inverse_dynamics_derivatives`` on the chain kernels (their
+    analytical recursions, themselves checked against Pinocchio), and the public function on
+    the fused path."""
+    model = get(kind, dtype)
+    q, qd, qdd, _ = stacked_states(model, range(3), dtype)
+    f_ext = jnp.asarray(np.random.default_rng(5).normal(size=(3, model.nbodies, 6)), dtype)
+    public = jax.jit(lambda m, *a: jax.vmap(
+        lambda *s: jaxdyn.inverse_dynamics_derivatives(m, *s))(*a))
+    want = public(model.with_compute(kernels="chain"), q, qd, qdd, f_ext)
+    kernel = jax.jit(fused.inverse_dynamics_derivatives, static_argnames=("impl", "interpret"))
+    impls = [("xla", False)] + ([("pallas", True)] if (kind, dtype) in DERIVATIVE_PALLAS else [])
+    for impl, interpret in impls:
+        got = kernel(model, q, qd, qdd, f_ext, impl=impl, interpret=interpret)
+        for name, a, b in zip(("d/dq", "d/dqd", "M"), got, want):
+            assert a.dtype == dtype and a.shape == b.shape
+            assert_close(a, b, dtype, what=f"{name} ({impl}, {kind})")
+    got = public(model.with_compute(kernels="fused-xla"), q, qd, qdd, f_ext)
+    for name, a, b in zip(("d/dq", "d/dqd", "M"), got, want):
+        assert_close(a, b, dtype, what=f"public {name} ({kind})")
+
+
+def test_fused_rules_on_a_free_root(dtype=np.float64):
+    """The tangent rules through the derivative kernel where q has a quaternion (its tangents
+    mapped into the tangent space, ``fused.coordinates_to_tangent``): jacfwd of ID in q, and
+    grad of a loss through FD in the state and f_ext (the FD rule, transposed); on the XLA
+    program."""
+    model = get("chain_floating", dtype)
+    q, qd, tau, _ = stacked_states(model, range(2), dtype)
+    f_ext = jnp.asarray(np.random.default_rng(6).normal(size=(2, model.nbodies, 6)), dtype)
+
+    @jax.jit
+    def both(m):
+        jac_id = jax.vmap(jax.jacfwd(lambda *a: jaxdyn.inverse_dynamics(m, *a)))(q, qd, tau)
+        grad_fd = jax.grad(lambda *a: jnp.sum(jax.vmap(
+            lambda *s: jaxdyn.forward_dynamics(m, *s))(*a) ** 2), argnums=(0, 1, 2, 3))(
+            q, qd, tau, f_ext)
+        return jac_id, grad_fd
+
+    want = both(model.with_compute(kernels="chain"))
+    got = both(model.with_compute(kernels="fused-xla"))
+    for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+        assert_close(a, b, dtype)
+
+
+def test_coordinate_and_tangent_maps(dtype=np.float64):
+    """``G D = 1`` for the maps between q's coordinates and its tangent space, and ``D`` is
+    the derivative of ``integrate_configuration`` at a zero step (a non-unit quaternion
+    too)."""
+    model = get("chain_two_free", dtype)
+    q = np.array(stacked_states(model, range(1), dtype)[0][0])
+    q[model.q_offsets[0] + 3:model.q_offsets[0] + 7] *= 1.7
+    top = fused.Topology.of(model)
+    D, G = fused.tangent_to_coordinates(top, q), fused.coordinates_to_tangent(top, q)
+    assert_close(G @ D, np.eye(model.nv), dtype)
+    step = jax.jacfwd(lambda e: jaxdyn.integrate_configuration(model, q, e, 1.0))(
+        jnp.zeros(model.nv, dtype))
+    # integrate_configuration normalises: compare the directions a unit quaternion moves in.
+    unit = q.copy()
+    for b in (b for b, t in enumerate(model.joint_types) if t == "free"):
+        o = model.q_offsets[b] + 3
+        unit[o:o + 4] /= np.linalg.norm(unit[o:o + 4])
+    assert_close(fused.tangent_to_coordinates(top, unit), step, dtype)
+
+
+def test_second_derivatives_through_the_fused_rules(dtype=np.float64):
+    """A Hessian through ID: the rules call the function itself, so the second order takes
+    them again (its own tangent through the chain kernels' jvp)."""
+    model = get("planar_2r", dtype)
+    q, qd, qdd, _ = stacked_states(model, range(1), dtype)
+
+    @jax.jit
+    def hessian(m):
+        return jax.hessian(lambda x: jnp.sum(jaxdyn.inverse_dynamics(m, x, qd[0], qdd[0]) ** 2))(
+            q[0])
+
+    assert_close(hessian(model.with_compute(kernels="fused")),
+                 hessian(model.with_compute(kernels="chain")), dtype)
 
 
 def test_errors():
