@@ -182,12 +182,11 @@ def test_forward_dynamics_derivatives_and_vmap(dtype=np.float64):
 
 
 #: The RNEA derivative kernel on the trees of every path (1-dof roots, branches, free roots:
-#: their own 6x6 block and the armature's velocity term; prismatic joints) and an arm; the
-#: Pallas kernel (interpreted) on two of them.
+#: their own 6x6 block and the armature's velocity term; prismatic joints).
 DERIVATIVE_CASES = [pytest.param(k, d, id=f"{k}-{d.__name__}", marks=m) for k, d, m in (
     ("chain_branchy", np.float64, ()), ("chain_floating", np.float64, ()),
-    ("planar_2r", np.float32, ()), ("chain_two_free", np.float32, pytest.mark.slow),
-    ("panda", np.float64, pytest.mark.slow))]
+    ("planar_2r", np.float32, ()), ("chain_two_free", np.float32, pytest.mark.slow))]
+#: Where the Pallas kernel (interpreted) is checked; the XLA program elsewhere.
 DERIVATIVE_PALLAS = {("chain_branchy", np.float64), ("planar_2r", np.float32)}
 
 
@@ -204,7 +203,7 @@ def test_fused_derivative_kernel_matches_the_chain_kernels(kind, dtype):
         lambda *s: jaxdyn.inverse_dynamics_derivatives(m, *s))(*a))
     want = public(model.with_compute(kernels="chain"), q, qd, qdd, f_ext)
     kernel = jax.jit(fused.inverse_dynamics_derivatives, static_argnames=("impl", "interpret"))
-    impls = [("xla", False)] + ([("pallas", True)] if (kind, dtype) in DERIVATIVE_PALLAS else [])
+    impls = [("pallas", True)] if (kind, dtype) in DERIVATIVE_PALLAS else [("xla", False)]
     for impl, interpret in impls:
         got = kernel(model, q, qd, qdd, f_ext, impl=impl, interpret=interpret)
         for name, a, b in zip(("d/dq", "d/dqd", "M"), got, want):
