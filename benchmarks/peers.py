@@ -39,7 +39,9 @@ back, must be within ``TOLERANCE`` of Pinocchio's (``tests/reference.pinocchio_r
 where Pinocchio is not installed, as on the GPU machine, of jaxdyn's own float64 kernels), else
 the row fails with the error and is not timed. ``grad_inverse_dynamics`` (frax) is checked
 against 2 (dtau/dq)^T tau from ``computeRNEADerivatives`` for fixed bases; with a floating base
-the loss is in frax's own coordinates, so only its ID is checked.
+the loss is in frax's own coordinates, so only its ID is checked. frax's derivative kernels
+(``jax.jacfwd`` of its ``rnea`` / ``forward_dynamics`` in (q, v, a / tau)) are checked against
+jaxdyn's float64 derivatives for fixed bases, and not checked (ID only) for floating ones.
 """
 
 from __future__ import annotations
@@ -69,6 +71,8 @@ PEERS = ("frax", "jaxsim")
 #: ``N_CHECK`` states, float64.
 TOLERANCE = 1e-6
 N_CHECK = 4
+#: The derivative kernels: three (nv, nv) matrices per state, stacked (B, 3, nv, nv).
+DERIVATIVES = ("d_inverse_dynamics", "d_forward_dynamics")
 
 
 # ---- conversions ----------------------------------------------------------------------------
@@ -154,6 +158,9 @@ class StateMap:
         if kernel == "grad_inverse_dynamics":  # fixed base only: q and v coordinates agree
             assert self.free is None
             return mv(Tt, out)
+        if kernel in DERIVATIVES:  # fixed base only: T is a permutation, c = 0
+            assert self.free is None
+            return np.stack([Tt @ blk @ T for blk in np.split(out, 3, axis=-1)], 1)
         return mv(Tt, out)  # inverse_dynamics
 
 
@@ -163,7 +170,7 @@ class StateMap:
 class FraxPeer:
     name = "frax"
     kernels = ("inverse_dynamics", "mass_matrix", "forward_dynamics", "bias_forces",
-               "grad_inverse_dynamics")
+               "grad_inverse_dynamics", "d_inverse_dynamics", "d_forward_dynamics")
 
     def __init__(self, robot: str, urdf: str, floating: bool, model: jaxdyn.Model):
         import warnings
@@ -193,6 +200,15 @@ class FraxPeer:
         if kernel == "grad_inverse_dynamics":
             return lambda q, v, a, tau: jax.grad(
                 lambda q: jnp.sum(r.rnea(q, v, a, g(), None) ** 2))(q)
+        # The derivatives: jax.jacfwd in frax's coordinates, [d/dq, d/dv, d/da (or d/dtau)]
+        # side by side (nv, nq + 2 nv).
+        if kernel == "d_inverse_dynamics":
+            return lambda q, v, a, tau: jnp.concatenate(jax.jacfwd(
+                lambda q, v, a: r.rnea(q, v, a, g(), None), argnums=(0, 1, 2))(q, v, a), -1)
+        if kernel == "d_forward_dynamics":
+            return lambda q, v, a, tau: jnp.concatenate(jax.jacfwd(
+                lambda q, v, tau: r.forward_dynamics(q, v, tau, None),
+                argnums=(0, 1, 2))(q, v, tau), -1)
         return None
 
 
@@ -398,29 +414,37 @@ def make_peer(name, robot, urdf, floating, model, rel=None):
     raise ValueError(f"unknown peer {name!r}; peers: {PEERS}")
 
 
+def jaxdyn_reference(model, states, kernels) -> dict:
+    """{kernel: (B, ...)}: jaxdyn's own float64 kernels (``benchmarks.run.jaxdyn_kernel``) on
+    the chain kernels, the derivative ones stacked (B, 3, nv, nv)."""
+    from .run import jaxdyn_kernel
+
+    with jax.enable_x64(True):
+        m = model.astype(np.float64).with_compute(kernels="chain")
+        out = {}
+        for k in kernels:
+            f = jaxdyn_kernel(m, k)
+            g = (lambda *s, f=f: jnp.stack(f(*s))) if k in DERIVATIVES else f
+            out[k] = np.asarray(jax.jit(jax.vmap(g))(*[jnp.asarray(x) for x in states]))
+    return out
+
+
 def reference(model, urdf, floating, states, kernels):
     """({kernel: (B, ...) in jaxdyn's conventions}, source): Pinocchio's rnea, crba, aba,
     nonLinearEffects (and 2 dtau/dq^T tau for the gradient of a fixed-base robot); jaxdyn's
-    own float64 kernels where Pinocchio is not installed (the GPU machine)."""
+    own float64 kernels where Pinocchio is not installed (the GPU machine), and for the
+    derivative kernels (fixed bases; tests/test_derivatives.py checks those against
+    Pinocchio's computeRNEADerivatives / computeABADerivatives)."""
     q, qd, qdd, tau = (np.asarray(x, np.float64) for x in states)
     try:
         import pinocchio as pin
     except ImportError:
         pin = None
     if pin is None:
-        with jax.enable_x64(True):
-            m = model.astype(np.float64)
-            f = {"inverse_dynamics": lambda q, qd, qdd, tau: jaxdyn.inverse_dynamics(m, q, qd,
-                                                                                     qdd),
-                 "mass_matrix": lambda q, qd, qdd, tau: jaxdyn.mass_matrix(m, q),
-                 "forward_dynamics": lambda q, qd, qdd, tau: jaxdyn.forward_dynamics(m, q, qd,
-                                                                                     tau),
-                 "bias_forces": lambda q, qd, qdd, tau: jaxdyn.bias_forces(m, q, qd),
-                 "grad_inverse_dynamics": lambda q, qd, qdd, tau: jax.grad(
-                     lambda q: jnp.sum(jaxdyn.inverse_dynamics(m, q, qd, qdd) ** 2))(q)}
-            out = {k: np.asarray(jax.jit(jax.vmap(f[k]))(q, qd, qdd, tau))
-                   for k in set(kernels) | {"mass_matrix"}}
-        return out, "jaxdyn (float64; Pinocchio not installed)"
+        wanted = [k for k in set(kernels) | {"mass_matrix"}
+                  if not (floating and k in DERIVATIVES)]
+        return (jaxdyn_reference(model, states, wanted),
+                "jaxdyn (float64; Pinocchio not installed)")
     sys.path.insert(0, os.path.join(ROOT, os.pardir, "tests"))
     from reference import PinocchioMap, pinocchio_reference
 
@@ -437,6 +461,8 @@ def reference(model, urdf, floating, states, kernels):
             dq = pin.computeRNEADerivatives(pm_model, data, *args)[0]
             grads.append(pm.from_v(2 * dq.T @ t))
         out["grad_inverse_dynamics"] = np.stack(grads)
+    if not floating:
+        out.update(jaxdyn_reference(model, states, [k for k in DERIVATIVES if k in kernels]))
     return out, "pinocchio"
 
 
@@ -454,6 +480,8 @@ def check(peer, kernel, states, ref, ref_name):
         out = fn(*[jnp.asarray(x, jnp.float64) for x in peer.map.states(states)])
     got = peer.map.to_jaxdyn(kernel, out, states, ref["mass_matrix"])
     err = rel_err(got, ref[kernel])
+    if kernel in DERIVATIVES:
+        ref_name = "jaxdyn (float64)"
     bad = None if err <= TOLERANCE else (f"disagrees with {ref_name}: max error {err:.3g} > "
                                          f"{TOLERANCE:g} (float64, {len(got)} states)")
     return err, ref_name, bad
@@ -473,11 +501,11 @@ class PeerBench:
 
     def check(self, kernel):
         if kernel not in self.checks:
-            if kernel == "grad_inverse_dynamics" and self.floating:
+            if kernel in ("grad_inverse_dynamics", *DERIVATIVES) and self.floating:
                 # The loss is in the peer's own coordinates; ID itself is checked.
                 err, against, bad = self.check("inverse_dynamics")
-                self.checks[kernel] = (None, f"not checked (floating base: the loss is in "
-                                       f"{self.name}'s coordinates); ID vs {against}: "
+                self.checks[kernel] = (None, f"not checked (floating base: {self.name}'s "
+                                       f"coordinates); ID vs {against}: "
                                        f"{err if err is None else f'{err:.3g}'}", bad)
             else:
                 self.checks[kernel] = check(self.peer, kernel, self.check_states, self.ref,

@@ -24,7 +24,10 @@ MJX runs at most ``--mjx-max-batch`` states on the CPU (it is slow there); its r
 batch they ran. frax and jaxsim (``benchmarks/peers.py``: how they load the same URDF and how
 states convert) run at ``--peer-batches``, in the row's dtype, after their float64 values
 matched Pinocchio's on a few states (``max_err_vs_pinocchio`` in each row; a peer that
-disagrees gets a failed row and is not timed).
+disagrees gets a failed row and is not timed). MuJoCo Warp (``--peers mujoco_warp``, float32;
+``benchmarks/warp.py``: each kernel a CUDA graph replayed on a GPU) runs at every batch and is
+checked against MuJoCo C after it is timed. ``--jaxdyn-kernels chain,fused`` times jaxdyn's
+chain and fused kernels side by side (rows ``jaxdyn-chain``, ``jaxdyn-fused``).
 """
 
 from __future__ import annotations
@@ -58,7 +61,9 @@ KERNELS = ("inverse_dynamics", "mass_matrix", "forward_dynamics", "bias_forces",
            "d_inverse_dynamics", "d_forward_dynamics", "grad_inverse_dynamics")
 #: Kernels that ``--derivatives-max-batch`` caps.
 DERIVATIVE_KERNELS = ("d_inverse_dynamics", "d_forward_dynamics", "grad_inverse_dynamics")
-PEERS = ("pinocchio", "mjx", *peers.PEERS)
+PEERS = ("pinocchio", "mjx", "mujoco_warp", *peers.PEERS)
+#: The peers with a column of their own in ``markdown`` where rows have them.
+COLUMN_PEERS = ("mujoco_warp", *peers.PEERS)
 
 
 # ---- jaxdyn ---------------------------------------------------------------------------------
@@ -85,7 +90,20 @@ def jaxdyn_kernel(model, kernel: str):
     raise ValueError(f"unknown kernel {kernel!r}; kernels: {KERNELS}")
 
 
-def bench_jaxdyn(model, kernel, states, dtype, repeats):
+def jaxdyn_library(kernels: str) -> str:
+    """The row's library name for ``--jaxdyn-kernels`` choice ``kernels``: ``jaxdyn`` for the
+    backend's default path (``"auto"``), ``jaxdyn-chain`` / ``jaxdyn-fused`` when forced."""
+    return "jaxdyn" if kernels == "auto" else f"jaxdyn-{kernels}"
+
+
+def is_jaxdyn(library: str) -> bool:
+    return library == "jaxdyn" or library.startswith("jaxdyn-")
+
+
+def bench_jaxdyn(model, kernel, states, dtype, repeats, kernels: str = "auto"):
+    """(compile s, run s) of ``vmap`` of the public function on ``model``'s ``kernels`` path
+    (``compute.KERNEL_CHOICES``: the chain kernels, the fused ones, or the backend's choice)."""
+    model = model.with_compute(kernels=kernels)
     fn = jax.vmap(jaxdyn_kernel(model.astype(dtype), kernel))
     args = [jax.device_put(jnp.asarray(x, dtype)) for x in states]
     return time_jax(fn, args, repeats)
@@ -239,12 +257,15 @@ def run(args) -> list[dict]:
                     print(f"(skipping {kernel} at B={batch} > --derivatives-max-batch)")
                     continue
                 for dtype in args.dtypes:
-                    try:
-                        c, r = bench_jaxdyn(model, kernel, states, dtype, args.repeats)
-                        emit(library="jaxdyn", robot=robot, kernel=kernel, dtype=dtype,
-                             batch=batch, run_batch=batch, compile_s=c, run_s=r)
-                    except Exception as e:  # noqa: BLE001 - e.g. out of device memory
-                        failed(rows, "jaxdyn", robot, kernel, dtype, batch, e)
+                    for path in args.jaxdyn_kernels:
+                        lib = jaxdyn_library(path)
+                        try:
+                            c, r = bench_jaxdyn(model, kernel, states, dtype, args.repeats,
+                                                path)
+                            emit(library=lib, robot=robot, kernel=kernel, dtype=dtype,
+                                 batch=batch, run_batch=batch, compile_s=c, run_s=r)
+                        except Exception as e:  # noqa: BLE001 - e.g. out of device memory
+                            failed(rows, lib, robot, kernel, dtype, batch, e)
                     if "mjx" in args.peers and dtype in args.mjx_dtypes and (
                             args.mjx_batches is None or batch in args.mjx_batches):
                         mb = min(batch, args.mjx_max_batch)
@@ -257,6 +278,18 @@ def run(args) -> list[dict]:
                         if out is not None:
                             emit(library="mjx", robot=robot, kernel=kernel, dtype=dtype,
                                  batch=batch, run_batch=mb, compile_s=out[0], run_s=out[1])
+                    if "mujoco_warp" in args.peers and dtype == "float32":
+                        try:
+                            from .warp import bench_warp
+
+                            out = bench_warp(model, kernel, states, dtype, args.repeats)
+                        except Exception as e:  # noqa: BLE001 - not installed, a bad check
+                            failed(rows, "mujoco_warp", robot, kernel, dtype, batch, e)
+                            out = None
+                        if out is not None:
+                            emit(library="mujoco_warp", robot=robot, kernel=kernel, dtype=dtype,
+                                 batch=batch, run_batch=batch, compile_s=out[0], run_s=out[1],
+                                 checked_against="mujoco (C)")
                     if args.peer_batches is None or batch in args.peer_batches:
                         for name, pb in peer_benches.items():
                             bench_peer(rows, emit, name, pb, robot, kernel, states, dtype,
@@ -305,7 +338,7 @@ def ratios(rows: list[dict]) -> list[dict]:
     """jaxdyn's speed-up (per state) over each peer, per robot, kernel, dtype and batch."""
     out = []
     for r in rows:
-        if r["library"] != "jaxdyn":
+        if not is_jaxdyn(r["library"]):
             continue
         for peer in PEERS:
             dt = "float64" if peer == "pinocchio" else r["dtype"]
@@ -313,7 +346,8 @@ def ratios(rows: list[dict]) -> list[dict]:
                      and p["kernel"] == r["kernel"] and p["batch"] == r["batch"]
                      and p["dtype"] == dt]
             if match:
-                out.append({"robot": r["robot"], "kernel": r["kernel"], "dtype": r["dtype"],
+                out.append({"library": r["library"], "robot": r["robot"],
+                            "kernel": r["kernel"], "dtype": r["dtype"],
                             "batch": r["batch"], "peer": peer,
                             "speedup": match[0]["per_state_us"] / r["per_state_us"]})
     return out
@@ -323,19 +357,23 @@ def markdown(rows: list[dict], batch: int | None = None,
              machine_record: dict | None = None) -> str:
     """jaxdyn's rows with each peer's µs per state and jaxdyn's speed-up over it (x). The frax
     and jaxsim columns appear where the rows have them."""
-    extra = [p for p in peers.PEERS if any(r["library"] == p for r in rows)]
+    extra = [p for p in COLUMN_PEERS if any(r["library"] == p for r in rows)]
     note = "".join(f"; {p}: same dtype" for p in extra) + (
         ", values checked before timing (the rows' checked_against)" if extra else "")
     where = (f"Device: {rows[0]['device']}" if machine_record is None
              else f"Machine: {machine_line(machine_record)}")
+    paths = sorted({r["library"] for r in rows if is_jaxdyn(r["library"])})
+    path = len(paths) > 1  # a column naming jaxdyn's path when several were timed
     lines = [f"{where}. Microseconds per state (median of repeats); "
              "x = jaxdyn's speed-up over the peer (Pinocchio: float64, all cores for "
              f"ID/FD; MJX: same dtype, batch capped as noted{note}).", "",
-             "| robot | kernel | dtype | batch | jaxdyn µs | compile s | Pinocchio µs | x | "
+             "| robot | kernel | dtype | batch |" + (" jaxdyn path |" if path else "")
+             + " jaxdyn µs | compile s | Pinocchio µs | x | "
              "MJX µs (batch) | x |" + "".join(f" {p} µs | x {p} |" for p in extra),
-             "|---|---|---|---|---|---|---|---|---|---|" + "---|---|" * len(extra)]
+             "|---|---|---|---|" + ("---|" if path else "") + "---|---|---|---|---|---|"
+             + "---|---|" * len(extra)]
     for r in rows:
-        if r["library"] != "jaxdyn" or (batch is not None and r["batch"] != batch):
+        if not is_jaxdyn(r["library"]) or (batch is not None and r["batch"] != batch):
             continue
 
         def peer(lib, dt, r=r):
@@ -345,8 +383,9 @@ def markdown(rows: list[dict], batch: int | None = None,
             return m[0] if m else None
 
         p, x = peer("pinocchio", "float64"), peer("mjx", r["dtype"])
-        cells = [r["robot"], r["kernel"], r["dtype"], str(r["batch"]),
-                 f"{r['per_state_us']:.3g}", f"{r['compile_s']:.2f}"]
+        cells = [r["robot"], r["kernel"], r["dtype"], str(r["batch"])]
+        cells += [r["library"]] if path else []
+        cells += [f"{r['per_state_us']:.3g}", f"{r['compile_s']:.2f}"]
         cells += ([f"{p['per_state_us']:.3g}", f"{p['per_state_us'] / r['per_state_us']:.2f}"]
                   if p else ["-", "-"])
         cells += ([f"{x['per_state_us']:.3g} ({x['run_batch']})",
@@ -371,7 +410,7 @@ def targets(rows: list[dict], batch: int, robots=("panda", "talos"),
     """The design goals (``TARGETS``) with the measured speed-ups (float32 / float64) at
     ``batch``, and jaxdyn's compile time of ID + M + FD for ``compile_robot``."""
     got = {(x["robot"], x["kernel"], x["dtype"], x["peer"]): x["speedup"]
-           for x in ratios(rows) if x["batch"] == batch}
+           for x in ratios(rows) if x["batch"] == batch and x["library"] == "jaxdyn"}
     robots = [r for r in robots if any(k[0] == r for k in got)]
     if not robots:
         return ""
@@ -408,7 +447,8 @@ def plot(rows: list[dict], path: str):
     for i, robot in enumerate(robots):
         for j, kernel in enumerate(kernels):
             ax = axes[i][j]
-            for lib in ("jaxdyn", *PEERS):
+            for lib in (*sorted({r["library"] for r in rows if is_jaxdyn(r["library"])}),
+                        *PEERS):
                 for dtype in sorted({r["dtype"] for r in rows}):
                     pts = sorted((r["run_batch"], r["states_per_s"]) for r in rows
                                  if r["library"] == lib and r["robot"] == robot
@@ -471,7 +511,8 @@ def main(argv=None):
     p.add_argument("--batches", default="1,64,4096,65536",
                    type=lambda s: [int(x) for x in s.split(",")])
     p.add_argument("--dtypes", default="float32,float64", type=lambda s: s.split(","))
-    p.add_argument("--peers", default=",".join(PEERS), type=peer_list,
+    p.add_argument("--peers", default=",".join(p for p in PEERS if p != "mujoco_warp"),
+                   type=peer_list,
                    help=f"comma list of {list(PEERS)} ('' for none)")
     p.add_argument("--peer-batches", default="4096", type=batch_list,
                    help="batches at which frax and jaxsim run ('all': every batch)")
@@ -480,6 +521,9 @@ def main(argv=None):
                         "core; 1: one device)")
     p.add_argument("--threads", default=os.cpu_count(), type=int,
                    help="Pinocchio's threads for rneaInParallel/abaInParallel")
+    p.add_argument("--jaxdyn-kernels", default="auto", type=lambda s: s.split(","),
+                   help="jaxdyn's paths, comma list of auto (the backend's: row 'jaxdyn'), "
+                        "chain, fused (rows 'jaxdyn-chain', 'jaxdyn-fused')")
     p.add_argument("--mjx-max-batch", default=4096, type=int)
     p.add_argument("--mjx-batches", default=None, type=lambda s: [int(x) for x in s.split(",")],
                    help="batches at which MJX runs (default: all)")
