@@ -15,6 +15,7 @@ import sys
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 import jaxdyn
@@ -65,6 +66,27 @@ def random_states(model, n: int, seed: int = 0):
 
 
 # ---- timers ---------------------------------------------------------------------------------
+
+
+def jaxdyn_kernel(model, kernel: str):
+    """(function of one state, the state arguments it takes) for ``kernel``."""
+    m = model
+    if kernel == "inverse_dynamics":
+        return lambda q, qd, qdd, tau: jaxdyn.inverse_dynamics(m, q, qd, qdd)
+    if kernel == "mass_matrix":
+        return lambda q, qd, qdd, tau: jaxdyn.mass_matrix(m, q)
+    if kernel == "forward_dynamics":
+        return lambda q, qd, qdd, tau: jaxdyn.forward_dynamics(m, q, qd, tau)
+    if kernel == "bias_forces":
+        return lambda q, qd, qdd, tau: jaxdyn.bias_forces(m, q, qd)
+    if kernel == "d_inverse_dynamics":
+        return lambda q, qd, qdd, tau: jaxdyn.inverse_dynamics_derivatives(m, q, qd, qdd)
+    if kernel == "d_forward_dynamics":
+        return lambda q, qd, qdd, tau: jaxdyn.forward_dynamics_derivatives(m, q, qd, tau)
+    if kernel == "grad_inverse_dynamics":
+        return lambda q, qd, qdd, tau: jax.grad(
+            lambda q: jnp.sum(jaxdyn.inverse_dynamics(m, q, qd, qdd) ** 2))(q)
+    raise ValueError(f"unknown kernel {kernel!r}")
 
 
 def time_jax(fn, args, repeats: int):

@@ -63,7 +63,7 @@ import numpy as np
 
 import jaxdyn
 
-from .common import ROBOTS, erd_path
+from .common import ROBOTS, erd_path, jaxdyn_kernel
 
 ROOT = os.path.dirname(os.path.abspath(__file__))
 PEERS = ("frax", "jaxsim")
@@ -417,8 +417,6 @@ def make_peer(name, robot, urdf, floating, model, rel=None):
 def jaxdyn_reference(model, states, kernels) -> dict:
     """{kernel: (B, ...)}: jaxdyn's own float64 kernels (``benchmarks.run.jaxdyn_kernel``) on
     the chain kernels, the derivative ones stacked (B, 3, nv, nv)."""
-    from .run import jaxdyn_kernel
-
     with jax.enable_x64(True):
         m = model.astype(np.float64).with_compute(kernels="chain")
         out = {}

@@ -49,6 +49,7 @@ from .common import (
     ROOT,
     device_name,
     erd_path,
+    jaxdyn_kernel,
     load_robot,
     machine,
     machine_line,
@@ -67,27 +68,6 @@ COLUMN_PEERS = ("mujoco_warp", *peers.PEERS)
 
 
 # ---- jaxdyn ---------------------------------------------------------------------------------
-
-
-def jaxdyn_kernel(model, kernel: str):
-    """(function of one state, the state arguments it takes) for ``kernel``."""
-    m = model
-    if kernel == "inverse_dynamics":
-        return lambda q, qd, qdd, tau: jaxdyn.inverse_dynamics(m, q, qd, qdd)
-    if kernel == "mass_matrix":
-        return lambda q, qd, qdd, tau: jaxdyn.mass_matrix(m, q)
-    if kernel == "forward_dynamics":
-        return lambda q, qd, qdd, tau: jaxdyn.forward_dynamics(m, q, qd, tau)
-    if kernel == "bias_forces":
-        return lambda q, qd, qdd, tau: jaxdyn.bias_forces(m, q, qd)
-    if kernel == "d_inverse_dynamics":
-        return lambda q, qd, qdd, tau: jaxdyn.inverse_dynamics_derivatives(m, q, qd, qdd)
-    if kernel == "d_forward_dynamics":
-        return lambda q, qd, qdd, tau: jaxdyn.forward_dynamics_derivatives(m, q, qd, tau)
-    if kernel == "grad_inverse_dynamics":
-        return lambda q, qd, qdd, tau: jax.grad(
-            lambda q: jnp.sum(jaxdyn.inverse_dynamics(m, q, qd, qdd) ** 2))(q)
-    raise ValueError(f"unknown kernel {kernel!r}; kernels: {KERNELS}")
 
 
 def jaxdyn_library(kernels: str) -> str:
@@ -359,7 +339,7 @@ def markdown(rows: list[dict], batch: int | None = None,
     and jaxsim columns appear where the rows have them."""
     extra = [p for p in COLUMN_PEERS if any(r["library"] == p for r in rows)]
     note = "".join(f"; {p}: same dtype" for p in extra) + (
-        ", values checked before timing (the rows' checked_against)" if extra else "")
+        ", values checked against a reference (the rows' checked_against)" if extra else "")
     where = (f"Device: {rows[0]['device']}" if machine_record is None
              else f"Machine: {machine_line(machine_record)}")
     paths = sorted({r["library"] for r in rows if is_jaxdyn(r["library"])})
