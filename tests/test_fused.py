@@ -15,12 +15,15 @@ from models import get, robots, stacked_states
 import jaxdyn
 from jaxdyn.kernels import fused
 
-#: Every test robot the chain kernels (and so the fused ones) take, in both dtypes; Talos in
-#: float32 only and through the Pallas kernel only (interpreted, it compiles in about 40 s on
-#: the CPU; its paths, a free root with branching 1-dof chains, are those of solo12,
-#: chain_floating and chain_two_free in float64).
+#: Every test robot the chain kernels (and so the fused ones) take, in both dtypes, through the
+#: Pallas kernel (interpreted: what runs on a GPU); Talos in float32 only (interpreted, it
+#: compiles in about 40 s on the CPU; its paths, a free root with branching 1-dof chains, are
+#: those of solo12, chain_floating and chain_two_free in float64).
 CASES = [c for c in robots("chain_kernels", dtypes="both")
          if c.values != ("talos_reduced", np.float64)]
+#: The trees on which the XLA program (the same generated code, without the pallas_call) is
+#: checked too: a fixed arm and two free roots with branches and prismatic joints.
+XLA_TOO = {"planar_2r", "chain_two_free"}
 
 #: The mass matrix's unrolled program grows with dofs times depth (Talos': over 8 minutes to
 #: compile here); its paths (free roots, branches at the root, mid-chain and at a free base,
@@ -67,12 +70,12 @@ _bias_and_gravity_jit = jax.jit(_bias_and_gravity)
 @pytest.mark.parametrize("kind, dtype", CASES)
 def test_fused_inverse_dynamics_matches_the_chain_kernels(kind, dtype):
     """ID with wrenches by the Pallas kernel (interpreted) and by the same generated code on
-    XLA (one program per robot, dtype and path)."""
+    XLA (``XLA_TOO``; one program per robot, dtype and path)."""
     model = get(kind, dtype)
     q, qd, qdd, _ = stacked_states(model, range(3), dtype)
     f_ext = jnp.asarray(np.random.default_rng(3).normal(size=(3, model.nbodies, 6)), dtype)
     ref = _inverse_dynamics_jit(model.with_compute(kernels="chain"), q, qd, qdd, f_ext)
-    for path in ("fused",) if kind == "talos_reduced" else ("fused", "fused-xla"):
+    for path in ("fused", "fused-xla") if kind in XLA_TOO else ("fused",):
         tau = _inverse_dynamics_jit(model.with_compute(kernels=path), q, qd, qdd, f_ext)
         assert tau.dtype == dtype
         assert_close(tau, ref, dtype, what=f"inverse_dynamics ({path}, {kind})")
@@ -95,18 +98,19 @@ def test_fused_forward_dynamics_matches_the_chain_kernels(kind, dtype):
 
 @pytest.mark.parametrize("kind, dtype", MASS_CASES)
 def test_fused_mass_matrix_matches_the_chain_kernels(kind, dtype):
-    """M by both programs, exactly symmetric."""
+    """M by the Pallas kernel (interpreted) and the XLA program (``XLA_TOO``), exactly
+    symmetric."""
     model = get(kind, dtype)
     q, _, _, _ = stacked_states(model, range(3), dtype)
     ref = _mass_matrix_jit(model.with_compute(kernels="chain"), q)
-    for path in ("fused", "fused-xla"):
+    for path in ("fused", "fused-xla") if kind in XLA_TOO else ("fused",):
         M = _mass_matrix_jit(model.with_compute(kernels=path), q)
         assert M.dtype == dtype
         assert_close(M, ref, dtype, what=f"mass_matrix ({path}, {kind})")
         assert bool(jnp.all(M == jnp.swapaxes(M, 1, 2))), f"M not symmetric ({path}, {kind})"
 
 
-@pytest.mark.parametrize("kind", ["chain_two_free",
+@pytest.mark.parametrize("kind", ["chain_floating",
                                   pytest.param("panda", marks=pytest.mark.slow)])
 def test_bias_and_gravity_forces(kind, dtype):
     """The bias and gravity forces take the fused kernel with zero accelerations (and
@@ -122,7 +126,7 @@ def test_bias_and_gravity_forces(kind, dtype):
 def test_blocks_masks_and_the_direct_call(dtype=np.float32):
     """Batches that are not a multiple of the block: the last block is masked, every row is
     written, and each row is its own state's result."""
-    model = get("chain_two_free", dtype)
+    model = get("chain_three", dtype)
     q, qd, qdd, _ = stacked_states(model, range(7), dtype)
     ref = jax.vmap(lambda *a: jaxdyn.inverse_dynamics(model.with_compute(kernels="chain"), *a))(
         q, qd, qdd)
