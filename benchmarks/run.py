@@ -339,7 +339,9 @@ def markdown(rows: list[dict], batch: int | None = None,
     and jaxsim columns appear where the rows have them."""
     extra = [p for p in COLUMN_PEERS if any(r["library"] == p for r in rows)]
     note = "".join(f"; {p}: same dtype" for p in extra) + (
-        ", values checked against a reference (the rows' checked_against)" if extra else "")
+        ", values checked before timing (the rows' checked_against)" if extra else "") + (
+        "; MuJoCo Warp checked against MuJoCo C after timing" if "mujoco_warp" in extra
+        else "")
     where = (f"Device: {rows[0]['device']}" if machine_record is None
              else f"Machine: {machine_line(machine_record)}")
     paths = sorted({r["library"] for r in rows if is_jaxdyn(r["library"])})

@@ -178,9 +178,12 @@ def mixed_tree(dtype=np.float64, floating_base=True):
 def chain_tree(kind: str, dtype=np.float64):
     """Trees that exercise every path of jaxdyn.chains: branches at the root, mid-chain and at
     a free base, chains of one body, prismatic and revolute joints in one chain, two free
-    bodies (``kind``: branchy, floating, two_free), and three bodies (per-body arrays of shape
-    (3, 3) must not be taken for matrices)."""
-    rng = np.random.default_rng({"branchy": 3, "floating": 4, "two_free": 5, "three": 6}[kind])
+    bodies (``kind``: branchy, floating, two_free), three bodies (per-body arrays of shape
+    (3, 3) must not be taken for matrices), and ``free_pair``: a free root with armature,
+    a two-body chain and a branch at the base (the fused kernels' free-root tests; not in the
+    registry, so no sweep takes it)."""
+    rng = np.random.default_rng({"branchy": 3, "floating": 4, "two_free": 5, "three": 6,
+                                 "free_pair": 7}[kind])
 
     def body(**kw):
         kw.setdefault("mass", float(rng.uniform(0.5, 2.0)))
@@ -199,6 +202,12 @@ def chain_tree(kind: str, dtype=np.float64):
         b.add_body("a", joint="revolute", axis=axis(), **body())
         b.add_body("b", parent="a", joint="prismatic", axis=axis(), **body())
         b.add_body("c", parent="a", joint="revolute", axis=(0, 0, 1), **body())
+        return b.build(dtype)
+    if kind == "free_pair":  # the smallest tree with a free root's paths: 4 bodies, nv 9
+        b.add_body("base", joint="free", armature=0.1, **body(xyz=(0, 0, 0), rpy=(0, 0, 0)))
+        b.add_body("a", parent="base", joint="revolute", axis=axis(), armature=0.02, **body())
+        b.add_body("b", parent="a", joint="prismatic", axis=axis(), **body())
+        b.add_body("c", parent="base", joint="revolute", axis=axis(), **body())
         return b.build(dtype)
     root = "free" if kind in ("floating", "two_free") else "revolute"
     placement = dict(xyz=(0, 0, 0), rpy=(0, 0, 0)) if root == "free" else {}

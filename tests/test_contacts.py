@@ -561,13 +561,13 @@ def test_implicit_derivatives_equal_autodiff_through_the_solve():
             model.replace(mass=mass), q, qd, tau, c.replace(kp=kp), damping))
 
     args = (q, qd, tau, model.mass, c.kp, 0.01)
-    ours = jax.jacfwd(both(C.constrained_forward_dynamics), argnums=range(6))(*args)
-    ref = jax.jacfwd(both(C._constrained), argnums=range(6))(*args)
+    ours = jax.jit(jax.jacfwd(both(C.constrained_forward_dynamics), argnums=range(6)))(*args)
+    ref = jax.jit(jax.jacfwd(both(C._constrained), argnums=range(6)))(*args)
     for a, b in zip(ours, ref):
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * float(jnp.max(jnp.abs(b))))
     loss = lambda f: lambda *x: jnp.sum(both(f)(*x) ** 2)
-    g_ours = jax.grad(loss(C.constrained_forward_dynamics), argnums=range(6))(*args)
-    g_ref = jax.grad(loss(C._constrained), argnums=range(6))(*args)
+    g_ours = jax.jit(jax.grad(loss(C.constrained_forward_dynamics), argnums=range(6)))(*args)
+    g_ref = jax.jit(jax.grad(loss(C._constrained), argnums=range(6)))(*args)
     for a, b in zip(g_ours, g_ref):
         np.testing.assert_allclose(a, b, rtol=1e-8, atol=1e-8 * float(jnp.max(jnp.abs(b))))
 

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import assert_close
-from models import get, robots, stacked_states
+from models import chain_tree, get, robots, stacked_states
 
 import jaxdyn
 from jaxdyn.kernels import fused
@@ -42,6 +42,16 @@ FD_CASES = [pytest.param(k, d, id=f"{k}-{d.__name__}") for k, d in (
     ("chain_two_free", np.float64), ("chain_two_free", np.float32), ("planar_2r", np.float32),
     ("panda", np.float32))]
 FD_PALLAS = {("chain_branchy", np.float64), ("chain_two_free", np.float32)}
+
+
+def _free_pair(dtype):
+    """A free root with armature, a revolute-prismatic chain and a branch at the base (nv 9):
+    every free-root path of the kernels at a fraction of chain_floating's compile time."""
+    return chain_tree("free_pair", dtype)
+
+
+def _model(kind, dtype):
+    return _free_pair(dtype) if kind == "free_pair" else get(kind, dtype)
 
 
 def _inverse_dynamics(model, q, qd, qdd, f_ext):
@@ -110,12 +120,12 @@ def test_fused_mass_matrix_matches_the_chain_kernels(kind, dtype):
         assert bool(jnp.all(M == jnp.swapaxes(M, 1, 2))), f"M not symmetric ({path}, {kind})"
 
 
-@pytest.mark.parametrize("kind", ["chain_floating",
+@pytest.mark.parametrize("kind", ["free_pair",
                                   pytest.param("panda", marks=pytest.mark.slow)])
 def test_bias_and_gravity_forces(kind, dtype):
     """The bias and gravity forces take the fused kernel with zero accelerations (and
     velocities): the armature's velocity term stays, its acceleration term drops."""
-    model = get(kind, dtype)
+    model = _model(kind, dtype)
     q, qd, _, _ = stacked_states(model, range(3), dtype)
     ref = _bias_and_gravity_jit(model.with_compute(kernels="chain"), q, qd)
     out = _bias_and_gravity_jit(model.with_compute(kernels="fused"), q, qd)
@@ -187,11 +197,11 @@ def test_forward_dynamics_derivatives_and_vmap(dtype=np.float64):
 
 #: The RNEA derivative kernel on the trees of every path (1-dof roots, branches, free roots:
 #: their own 6x6 block and the armature's velocity term; prismatic joints).
-DERIVATIVE_CASES = [pytest.param(k, d, id=f"{k}-{d.__name__}", marks=m) for k, d, m in (
-    ("chain_branchy", np.float64, ()), ("chain_floating", np.float64, ()),
-    ("planar_2r", np.float32, ()), ("chain_two_free", np.float32, pytest.mark.slow))]
+DERIVATIVE_CASES = [pytest.param(k, d, id=f"{k}-{d.__name__}") for k, d in (
+    ("chain_branchy", np.float64), ("free_pair", np.float64), ("free_pair", np.float32),
+    ("planar_2r", np.float32))]
 #: Where the Pallas kernel (interpreted) is checked; the XLA program elsewhere.
-DERIVATIVE_PALLAS = {("chain_branchy", np.float64), ("planar_2r", np.float32)}
+DERIVATIVE_PALLAS = {("chain_branchy", np.float64), ("free_pair", np.float32)}
 
 
 @pytest.mark.parametrize("kind, dtype", DERIVATIVE_CASES)
@@ -200,7 +210,7 @@ def test_fused_derivative_kernel_matches_the_chain_kernels(kind, dtype):
     with wrenches against ``jaxdyn.inverse_dynamics_derivatives`` on the chain kernels (their
     analytical recursions, themselves checked against Pinocchio), and the public function on
     the fused path."""
-    model = get(kind, dtype)
+    model = _model(kind, dtype)
     q, qd, qdd, _ = stacked_states(model, range(3), dtype)
     f_ext = jnp.asarray(np.random.default_rng(5).normal(size=(3, model.nbodies, 6)), dtype)
     public = jax.jit(lambda m, *a: jax.vmap(
@@ -223,7 +233,7 @@ def test_fused_rules_on_a_free_root(dtype=np.float64):
     mapped into the tangent space, ``fused.coordinates_to_tangent``): jacfwd of ID in q, and
     grad of a loss through FD in the state and f_ext (the FD rule, transposed); on the XLA
     program."""
-    model = get("chain_floating", dtype)
+    model = _free_pair(dtype)
     q, qd, tau, _ = stacked_states(model, range(2), dtype)
     f_ext = jnp.asarray(np.random.default_rng(6).normal(size=(2, model.nbodies, 6)), dtype)
 
