@@ -6,7 +6,9 @@ one GPU: the same states, in one process, medians of repeats.
 For each robot, dtype and kernel (``--kernels``: inverse dynamics, with the reverse-mode
 gradient of a loss through it as ``grad-*``, the mass matrix, forward dynamics (and its
 gradient), and ``inverse_dynamics_derivatives`` / ``forward_dynamics_derivatives``, the
-three matrices stacked): the fused results against
+three matrices stacked), the joint-torque ``regressor`` and ``grad_inertial`` (the gradient of
+a mean squared inverse-dynamics error in the bodies' masses and inertias, identification's
+gradient: through the regressor on the fused path): the fused results against
 the chain kernels' (``jax.vmap`` of the public function) on 4096 states (max relative error),
 then each variant's compile seconds
 (``jit(f).lower(...).compile()``) and median run seconds: ``chain``, ``fused-xla``,
@@ -72,6 +74,24 @@ def variants(model, blocks, kernel):
             fused.inverse_dynamics_derivatives(model, q, qd, qdd, impl=impl, block=b), 1)
         out = {"chain": one(chain), "public-fused": one(pallas), "fused-xla": stacked("xla")}
         batched = lambda b: stacked("pallas", b)
+    elif kernel == "regressor":
+        one = lambda m: jax.vmap(lambda q, qd, qdd, tau: jaxdyn.regressor(m, q, qd, qdd))
+        out = {"chain": one(chain), "public-fused": one(pallas),
+               "fused-xla": lambda q, qd, qdd, tau: fused.regressor(model, q, qd, qdd,
+                                                                    impl="xla")}
+        batched = lambda b: lambda q, qd, qdd, tau: fused.regressor(model, q, qd, qdd, block=b)
+    elif kernel == "grad_inertial":
+        def grad(m):
+            def loss(mass, inertia, q, qd, qdd, tau):
+                moved = m.replace(mass=mass, inertia=inertia)
+                tau_id = jax.vmap(lambda *s: jaxdyn.inverse_dynamics(moved, *s))(q, qd, qdd)
+                return jnp.mean((tau_id - tau) ** 2)
+            g = jax.grad(loss, argnums=(0, 1))
+            return lambda q, qd, qdd, tau: jnp.concatenate(
+                [x.ravel() for x in g(m.mass, m.inertia, q, qd, qdd, tau)])
+        out = {"chain": grad(chain), "public-fused": grad(pallas),
+               "public-fused-xla": grad(model.with_compute(kernels="fused-xla"))}
+        batched = None
     elif kernel == "forward_dynamics_derivatives":
         one = lambda m: jax.vmap(lambda q, qd, qdd, tau: jnp.stack(
             jaxdyn.forward_dynamics_derivatives(m, q, qd, tau)))
@@ -95,9 +115,12 @@ def variants(model, blocks, kernel):
 
 def state_bytes(model, dtype, kernel) -> int:
     """Inputs read and outputs written once: q, qd, qdd and tau (ID); q, qd, tau and qdd (FD);
-    q and M (M); q, qd, qdd (or tau) and three (nv, nv) matrices (derivatives)."""
+    q and M (M); q, qd, qdd (or tau) and three (nv, nv) matrices (derivatives); q, qd, qdd and
+    Y (regressor); q, qd, qdd, tau (grad_inertial)."""
     n = model.nq + 3 * model.nv
-    if kernel == "mass_matrix":
+    if kernel == "regressor":
+        n = model.nq + 2 * model.nv + model.nv * (10 * model.nbodies + 3 * model.nv)
+    elif kernel == "mass_matrix":
         n = model.nq + model.nv ** 2
     elif kernel.endswith("_derivatives"):
         n = model.nq + 2 * model.nv + 3 * model.nv ** 2

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import compute, spatial, tree
+from . import compute, kernels, spatial, tree
 from .checks import check_state
 from .dynamics import body_motion
 from .inertial import symmetric3
@@ -60,9 +60,21 @@ def _body_regressor(a, v):
 @jax.jit
 @compute.scoped
 def regressor(model: Model, q, qd, qdd):
-    """``Y`` (nv, 10 nbodies + 3 nv) (module notes); columns: body 0's 10 parameters, body
-    1's, ..., then armature, viscous damping and Coulomb friction per dof."""
+    """``Y`` (nv, 10 nbodies + 3 nv) (module notes; Pinocchio's
+    ``computeJointTorqueRegressor``); columns: body 0's 10 parameters, body 1's, ..., then
+    armature, viscous damping and Coulomb friction per dof. On the fused kernels where the
+    model's compute options pick them (``jaxdyn.compute.kernel_path``)."""
     q, qd, qdd = check_state(model, q=q, qd=qd, qdd=qdd)
+    path = compute.kernel_path()
+    if path != "chain" and kernels.supports(model):
+        return kernels.fused.regressor_one(model, q, qd, qdd,
+                                           impl="xla" if path == "fused-xla" else "pallas",
+                                           interpret=compute.pallas_interpret())
+    return general_regressor(model, q, qd, qdd)
+
+
+def general_regressor(model: Model, q, qd, qdd):
+    """``regressor`` by the general kernels (the fused path's derivatives)."""
     _, S, v, a = body_motion(model, q, qd, qdd)
     X_ref_body, _ = reference_poses(model, q)
     Yb = jax.vmap(_body_regressor)(a, v)  # (nbodies, 6, 10), body frames
@@ -72,7 +84,13 @@ def regressor(model: Model, q, qd, qdd):
     supports = jnp.asarray(tree.dof_support(model), v.dtype)  # (nv, nbodies)
     Y_bodies = jnp.einsum("jk,ikl->jil", s, Yw) * supports[:, :, None]
     Y_bodies = Y_bodies.reshape(model.nv, 10 * model.nbodies)
-    return jnp.concatenate([Y_bodies, _armature_columns(model, qd, qdd), jnp.diag(qd),
+    return jnp.concatenate([Y_bodies, joint_columns(model, qd, qdd)], axis=1)
+
+
+def joint_columns(model: Model, qd, qdd):
+    """(nv, 3 nv): the regressor's last columns, of the armature, viscous damping and Coulomb
+    friction (one state)."""
+    return jnp.concatenate([_armature_columns(model, qd, qdd), jnp.diag(qd),
                             jnp.diag(jnp.sign(qd))], axis=1)
 
 

@@ -251,6 +251,69 @@ def test_fused_rules_on_a_free_root(dtype=np.float64):
         assert_close(a, b, dtype)
 
 
+#: The regressor kernel on the trees of every path; the Pallas kernel (interpreted) on the
+#: small ones, the XLA program on chain_branchy (its interpreted kernel compiles in ~10 s).
+REGRESSOR_CASES = [pytest.param(k, d, impl, id=f"{k}-{d.__name__}-{impl}") for k, d, impl in (
+    ("planar_2r", np.float32, "pallas"), ("free_pair", np.float64, "pallas"),
+    ("chain_branchy", np.float64, "xla"))]
+
+
+@pytest.mark.parametrize("kind, dtype, impl", REGRESSOR_CASES)
+def test_fused_regressor_matches_the_general_regressor(kind, dtype, impl):
+    """``fused.regressor`` (Pinocchio's computeJointTorqueRegressor) against
+    ``jaxdyn.regressor`` on the general kernels, ``Y pi == ID``, and the public function on
+    the fused path."""
+    model = _model(kind, dtype)
+    q, qd, qdd, _ = stacked_states(model, range(3), dtype)
+    public = jax.jit(lambda m, *a: jax.vmap(lambda *s: jaxdyn.regressor(m, *s))(*a))
+    want = public(model.with_compute(kernels="chain"), q, qd, qdd)
+    got = jax.jit(fused.regressor, static_argnames=("impl", "interpret"))(
+        model, q, qd, qdd, impl=impl, interpret=impl == "pallas")
+    assert got.dtype == dtype and got.shape == want.shape == (3, model.nv,
+                                                              10 * model.nbodies + 3 * model.nv)
+    assert_close(got, want, dtype)
+    n = 10 * model.nbodies + model.nv  # the bodies' and the armature's columns
+    pi = jaxdyn.regression.parameter_vector(model)[:n]
+    assert_close(got[..., :n] @ pi, _inverse_dynamics_jit(model, q, qd, qdd, None), dtype,
+                 what="Y pi against inverse dynamics")
+    kernels = "fused" if impl == "pallas" else "fused-xla"
+    assert_close(public(model.with_compute(kernels=kernels), q, qd, qdd), want, dtype,
+                 what="public")
+
+
+def test_inertial_tangents_through_the_regressor(dtype=np.float64):
+    """Tangents in the inertial arrays (mass, com, inertia, armature) go through the regressor
+    kernel (``d tau = Y d pi``, ``_held_tangent``, which ID's and FD's rules share): jacfwd of
+    ID in the masses, grad of a loss through FD in all four, and grad through ID with the
+    joint axes moved too (their share through the reference: both terms at once), against the
+    chain kernels; on the XLA program (the Pallas regressor is checked above)."""
+    model = _free_pair(dtype)
+    q, qd, qdd, tau = stacked_states(model, range(2), dtype)
+    inertial = ("mass", "com", "inertia", "armature")
+
+    @jax.jit
+    def all_of(m):
+        def inverse(**arrays):
+            mm = dataclasses.replace(m, **arrays)
+            return jax.vmap(lambda *s: jaxdyn.inverse_dynamics(mm, *s))(q, qd, qdd)
+
+        def forward_loss(*arrays):
+            mm = dataclasses.replace(m, **dict(zip(inertial, arrays)))
+            return jnp.sum(jnp.sin(jax.vmap(lambda *s: jaxdyn.forward_dynamics(mm, *s))(
+                q, qd, tau)))
+
+        jac = jax.jacfwd(lambda mass: inverse(mass=mass))(m.mass)
+        grad = jax.grad(forward_loss, argnums=(0, 1, 2, 3))(*(getattr(m, k) for k in inertial))
+        with_axes = jax.grad(lambda mass, axis: jnp.sum(inverse(mass=mass, joint_axis=axis) ** 2),
+                             argnums=(0, 1))(m.mass, m.joint_axis)
+        return jac, grad, with_axes
+
+    want = all_of(model.with_compute(kernels="chain"))
+    got = all_of(model.with_compute(kernels="fused-xla"))
+    for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+        assert_close(a, b, dtype)
+
+
 def test_coordinate_and_tangent_maps(dtype=np.float64):
     """``G D = 1`` for the maps between q's coordinates and its tangent space, and ``D`` is
     the derivative of ``integrate_configuration`` at a zero step (a non-unit quaternion
