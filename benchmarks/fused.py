@@ -15,6 +15,10 @@ then each variant's compile seconds
 ``fused-pallas-b<block>`` for each ``--blocks``, and ``mjx`` (``--mjx``). Every row also gives
 the state bytes a kernel must move (inputs read once, outputs written once) over its run time,
 against the card's copy bandwidth measured in the same run (``x + 1`` over 4 GiB).
+
+``--lower-for-cuda`` needs no GPU: it times tracing each Pallas kernel and lowering it for
+CUDA (Pallas' Triton lowering, into the Triton module XLA compiles on a GPU) and reports the
+module's size, the part of a GPU compile that runs in Python.
 """
 
 from __future__ import annotations
@@ -127,6 +131,32 @@ def state_bytes(model, dtype, kernel) -> int:
     return n * np.dtype(dtype).itemsize
 
 
+#: The batched kernels' state arguments (q, qd, qdd, tau) -> theirs.
+KERNEL_ARGS = {"inverse_dynamics": lambda q, qd, qdd, tau: (q, qd, qdd),
+               "mass_matrix": lambda q, qd, qdd, tau: (q,),
+               "forward_dynamics": lambda q, qd, qdd, tau: (q, qd, tau),
+               "inverse_dynamics_derivatives": lambda q, qd, qdd, tau: (q, qd, qdd),
+               "regressor": lambda q, qd, qdd, tau: (q, qd, qdd)}
+
+
+def lowering_rows(robot, model, kernels, batch, block):
+    """Rows of seconds to trace and lower each Pallas kernel for CUDA (no GPU needed), with
+    the size of the lowered module's text (the Triton IR is embedded in it)."""
+    states = [jnp.zeros((batch, n), model.dtype) for n in (model.nq, model.nv, model.nv,
+                                                            model.nv)]
+    rows = []
+    for kernel in kernels:
+        args = KERNEL_ARGS[kernel](*states)
+        fn = lambda *a, kernel=kernel: fused.BATCHED[kernel](model, *a, block=block)
+        t0 = time.perf_counter()
+        text = jax.jit(fn).trace(*args).lower(lowering_platforms=("cuda",)).as_text()
+        rows.append(dict(robot=robot, kernel=kernel, dtype=str(model.dtype), batch=batch,
+                         block=block, lower_s=time.perf_counter() - t0, module_chars=len(text)))
+        print(f"  {robot} {kernel:<30} traced and lowered for CUDA in "
+              f"{rows[-1]['lower_s']:6.2f} s  ({len(text) / 1e6:.1f} M characters)")
+    return rows
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--robots", default="panda,talos", type=lambda s: s.split(","))
@@ -139,8 +169,20 @@ def main(argv=None):
     p.add_argument("--mjx", action="store_true", help="time MJX too")
     p.add_argument("--repeats", default=20, type=int)
     p.add_argument("--out", default=None)
+    p.add_argument("--lower-for-cuda", action="store_true",
+                   help="only time tracing and lowering the Pallas kernels for CUDA (no GPU)")
     a = p.parse_args(argv)
     jax.config.update("jax_enable_x64", True)  # float64 rows; float32 ones stay float32
+    if a.lower_for_cuda:
+        rows = [row for robot in a.robots for dtype in a.dtypes
+                for row in lowering_rows(robot, common.load_robot(robot).astype(np.dtype(dtype)),
+                                         [k for k in a.kernels if k in KERNEL_ARGS],
+                                         a.batches[0], a.blocks[0])]
+        result = {"machine": common.machine(), "rows": rows}
+        if a.out:
+            with open(a.out, "w") as f:
+                json.dump(result, f, indent=1)
+        return result
     bw = copy_bandwidth()
     device = common.device_name()
     print(f"{device}; copy bandwidth {bw / 1e12:.2f} TB/s\n{common.machine_line()}")

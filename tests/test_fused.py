@@ -314,6 +314,36 @@ def test_inertial_tangents_through_the_regressor(dtype=np.float64):
         assert_close(a, b, dtype)
 
 
+def _lower_for_cuda(fn, *args) -> bool:
+    """Whether ``jit(fn)`` lowers for CUDA here (no GPU needed): its Pallas kernels through
+    Pallas' Triton lowering rules into a Triton module. jaxlib up to 0.10.2 embeds the module's
+    IR in the custom call; later ones compile it at once, which needs the CUDA plugin's
+    compiler: reaching that step means the module was built."""
+    try:
+        text = jax.jit(fn).trace(*args).lower(lowering_platforms=("cuda",)).as_text()
+    except RuntimeError as e:
+        if "does not have a Triton compilation handler" in str(e):
+            return True
+        raise
+    return "triton" in text
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_every_pallas_kernel_lowers_to_triton(dtype):
+    """What the interpret mode does not check: each batched kernel's Pallas program lowers
+    for CUDA through Triton's lowering rules (every primitive the generated code uses has
+    one), on the tree with a free root, a branch and a prismatic joint."""
+    model = _free_pair(dtype)
+    q, qd, qdd, _ = (jnp.asarray(x, dtype) for x in stacked_states(model, range(3)))
+    f_ext = jnp.zeros((3, model.nbodies, 6), dtype)
+    calls = {"inverse_dynamics": (q, qd, qdd, f_ext), "mass_matrix": (q,),
+             "forward_dynamics": (q, qd, qdd, f_ext),
+             "inverse_dynamics_derivatives": (q, qd, qdd), "regressor": (q, qd, qdd)}
+    assert set(calls) == set(fused.BATCHED)
+    for name, args in calls.items():
+        assert _lower_for_cuda(lambda *a, name=name: fused.BATCHED[name](model, *a), *args), name
+
+
 def test_coordinate_and_tangent_maps(dtype=np.float64):
     """``G D = 1`` for the maps between q's coordinates and its tangent space, and ``D`` is
     the derivative of ``integrate_configuration`` at a zero step (a non-unit quaternion

@@ -23,8 +23,7 @@ def crba_columns(top: Topology, param, q):
         p = top.parents[b]
         if p >= 0:
             Ic[p] = soa.tree_add(Ic[p], soa.inertia_to_parent(X[b], Ic[b]))
-    zero = 0.0 * q(0)
-    M = [[zero] * top.nv for _ in range(top.nv)]
+    M = [[0.0] * top.nv for _ in range(top.nv)]  # structural zeros off the supports
 
     armature = lambda i: param(WIDTH * top.nbodies + i)
     for b in range(top.nbodies):

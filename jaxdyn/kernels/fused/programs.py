@@ -30,7 +30,9 @@ def pallas(generate, params, inputs: dict, width: int, block: int, interpret: bo
             name: str):
     """``generate(param, columns)`` as one Pallas program per ``block`` states: masked column
     loads of the inputs (B, k), scalar loads of ``params``, masked column stores of the
-    ``width`` outputs."""
+    ``width`` outputs; runs of outputs that are a Python 0.0 (structural zeros: the entries
+    of M, its derivatives and the regressor off the tree's supports) as block stores of
+    zeros, a power-of-two number of columns each (Triton's block shapes)."""
     from jax.experimental import pallas as pl
     from jax.experimental.pallas import triton as plt
 
@@ -50,8 +52,8 @@ def pallas(generate, params, inputs: dict, width: int, block: int, interpret: bo
             return load
 
         cols = {k: column(r) for k, r in zip(names, refs[:-1])}
-        outs = [jnp.broadcast_to(jnp.asarray(x, dtype), (block,))
-                for x in generate(functools.cache(lambda k: p_ref[k]), cols)]
+        generated = generate(functools.cache(lambda k: p_ref[k]), cols)
+        outs = [jnp.broadcast_to(jnp.asarray(x, dtype), (block,)) for x in generated]
         if interpret:
             # One store of all the columns: on XLA a store per column becomes a fusion per
             # column that recomputes the whole tree (XLA duplicates elementwise producers into
@@ -59,8 +61,12 @@ def pallas(generate, params, inputs: dict, width: int, block: int, interpret: bo
             plt.store(out_ref.at[rows, pl.ds(jnp.int32(0), width)], jnp.stack(outs, axis=-1),
                       mask=valid[:, None])
             return
+        for i, n in _zero_runs(generated):
+            plt.store(out_ref.at[rows, pl.ds(jnp.int32(i), n)], jnp.zeros((block, n), dtype),
+                      mask=valid[:, None])
         for i, x in enumerate(outs):
-            plt.store(out_ref.at[rows, jnp.int32(i)], x, mask=valid)
+            if not _is_structural_zero(generated[i]):
+                plt.store(out_ref.at[rows, jnp.int32(i)], x, mask=valid)
 
     call = pl.pallas_call(
         kernel, out_shape=jax.ShapeDtypeStruct((batch, width), dtype),
@@ -68,6 +74,28 @@ def pallas(generate, params, inputs: dict, width: int, block: int, interpret: bo
         compiler_params=plt.CompilerParams(num_warps=max(1, block // 32), num_stages=1),
         name=name)
     return call(params, *(inputs[k] for k in names))
+
+
+def _is_structural_zero(x) -> bool:
+    return isinstance(x, float) and x == 0.0
+
+
+def _zero_runs(outputs):
+    """``(first, count)`` of the runs of structural zeros in ``outputs``, each run split into
+    power-of-two counts (largest first)."""
+    runs, i = [], 0
+    while i < len(outputs):
+        if not _is_structural_zero(outputs[i]):
+            i += 1
+            continue
+        j = i
+        while j < len(outputs) and _is_structural_zero(outputs[j]):
+            j += 1
+        while i < j:
+            n = 1 << ((j - i).bit_length() - 1)
+            runs.append((i, n))
+            i += n
+    return runs
 
 
 def states(top: Topology, **arrays) -> dict:

@@ -97,7 +97,8 @@ def rnea_derivative_columns(top: Topology, param, q, qd, qdd, f_ext=None,
                              dAq, dV, dAv))
 
     dot = soa.spatial_dot
-    dq, dv, M = ([[z] * top.nv for _ in range(top.nv)] for _ in range(3))
+    dq, dv, M = ([[0.0] * top.nv for _ in range(top.nv)]  # structural zeros
+                 for _ in range(3))
     for bl in range(top.nbodies):
         for l, _ in dofs[bl]:
             Jl, Gl, Pl, Ql, dFvl = terms[l][:5]

@@ -58,8 +58,7 @@ def regressor_columns(top: Topology, param, q, qd, qdd, once=lambda t: t):
     Returns: the ``nv * 10 nbodies`` entries, row-major (row: dof; column ``10 i + k``:
         parameter ``k`` of body ``i``); 0.0 off the bodies' supports."""
     X, v, a = body_motions(top, param, q, qd, qdd)
-    zero = 0.0 * q(0)
-    Y = [[zero] * (10 * top.nbodies) for _ in range(top.nv)]
+    Y = [[0.0] * (10 * top.nbodies) for _ in range(top.nv)]  # structural zeros
     axes = {}  # body -> [(dof, its axis in the body's frame)] of the dofs that move it
     for i in range(top.nbodies):
         v_i, a_i = once((v[i], a[i]))
