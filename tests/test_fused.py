@@ -231,18 +231,24 @@ def test_fused_derivative_kernel_matches_the_chain_kernels(kind, dtype):
 def test_fused_rules_on_a_free_root(dtype=np.float64):
     """The tangent rules through the derivative kernel where q has a quaternion (its tangents
     mapped into the tangent space, ``fused.coordinates_to_tangent``): jacfwd of ID in q, and
-    grad of a loss through FD in the state and f_ext (the FD rule, transposed); on the XLA
-    program."""
+    grad of a loss through FD in the state, f_ext and the inertial arrays (the FD rule with
+    the regressor's term, transposed); on the XLA program."""
     model = _free_pair(dtype)
     q, qd, tau, _ = stacked_states(model, range(2), dtype)
     f_ext = jnp.asarray(np.random.default_rng(6).normal(size=(2, model.nbodies, 6)), dtype)
+    inertial = ("mass", "com", "inertia", "armature")
 
     @jax.jit
     def both(m):
         jac_id = jax.vmap(jax.jacfwd(lambda *a: jaxdyn.inverse_dynamics(m, *a)))(q, qd, tau)
-        grad_fd = jax.grad(lambda *a: jnp.sum(jax.vmap(
-            lambda *s: jaxdyn.forward_dynamics(m, *s))(*a) ** 2), argnums=(0, 1, 2, 3))(
-            q, qd, tau, f_ext)
+
+        def loss(q, qd, tau, f_ext, *arrays):
+            mm = dataclasses.replace(m, **dict(zip(inertial, arrays)))
+            return jnp.sum(jax.vmap(lambda *s: jaxdyn.forward_dynamics(mm, *s))(
+                q, qd, tau, f_ext) ** 2)
+
+        grad_fd = jax.grad(loss, argnums=tuple(range(8)))(
+            q, qd, tau, f_ext, *(getattr(m, k) for k in inertial))
         return jac_id, grad_fd
 
     want = both(model.with_compute(kernels="chain"))
@@ -283,33 +289,27 @@ def test_fused_regressor_matches_the_general_regressor(kind, dtype, impl):
 
 def test_inertial_tangents_through_the_regressor(dtype=np.float64):
     """Tangents in the inertial arrays (mass, com, inertia, armature) go through the regressor
-    kernel (``d tau = Y d pi``, ``_held_tangent``, which ID's and FD's rules share): jacfwd of
-    ID in the masses, grad of a loss through FD in all four, and grad through ID with the
-    joint axes moved too (their share through the reference: both terms at once), against the
-    chain kernels; on the XLA program (the Pallas regressor is checked above)."""
+    kernel (``d tau = Y d pi``, ``_held_tangent``, which ID's and FD's rules share; FD's in
+    ``test_fused_rules_on_a_free_root``): jacfwd of ID in the masses, and grad through ID with
+    the joint axes moved too (their share through the reference: both terms at once),
+    against the chain kernels; on the XLA program (the Pallas regressor is checked above)."""
     model = _free_pair(dtype)
-    q, qd, qdd, tau = stacked_states(model, range(2), dtype)
-    inertial = ("mass", "com", "inertia", "armature")
+    q, qd, qdd, _ = stacked_states(model, range(2), dtype)
 
     @jax.jit
-    def all_of(m):
+    def both(m):
         def inverse(**arrays):
             mm = dataclasses.replace(m, **arrays)
             return jax.vmap(lambda *s: jaxdyn.inverse_dynamics(mm, *s))(q, qd, qdd)
 
-        def forward_loss(*arrays):
-            mm = dataclasses.replace(m, **dict(zip(inertial, arrays)))
-            return jnp.sum(jnp.sin(jax.vmap(lambda *s: jaxdyn.forward_dynamics(mm, *s))(
-                q, qd, tau)))
-
         jac = jax.jacfwd(lambda mass: inverse(mass=mass))(m.mass)
-        grad = jax.grad(forward_loss, argnums=(0, 1, 2, 3))(*(getattr(m, k) for k in inertial))
-        with_axes = jax.grad(lambda mass, axis: jnp.sum(inverse(mass=mass, joint_axis=axis) ** 2),
-                             argnums=(0, 1))(m.mass, m.joint_axis)
-        return jac, grad, with_axes
+        with_axes = jax.grad(lambda mass, inertia, axis: jnp.sum(inverse(
+            mass=mass, inertia=inertia, joint_axis=axis) ** 2), argnums=(0, 1, 2))(
+            m.mass, m.inertia, m.joint_axis)
+        return jac, with_axes
 
-    want = all_of(model.with_compute(kernels="chain"))
-    got = all_of(model.with_compute(kernels="fused-xla"))
+    want = both(model.with_compute(kernels="chain"))
+    got = both(model.with_compute(kernels="fused-xla"))
     for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
         assert_close(a, b, dtype)
 
