@@ -69,6 +69,12 @@ def variants(model, blocks, kernel):
                "grad-fused": grad(pallas),
                "fused-xla": lambda q, qd, qdd, tau: fused.forward_dynamics(model, q, qd, tau,
                                                                            impl="xla")}
+        out["fused-xla-cholesky"] = lambda q, qd, qdd, tau: fused.forward_dynamics_cholesky(
+            model, q, qd, tau, impl="xla")
+        cholesky = lambda b: lambda q, qd, qdd, tau: fused.forward_dynamics_cholesky(
+            model, q, qd, tau, block=b)
+        for b in blocks:  # the Cholesky route (M and its sparse factorisation)
+            out[f"fused-pallas-cholesky-b{b}"] = cholesky(b)
         batched = lambda b: lambda q, qd, qdd, tau: fused.forward_dynamics(model, q, qd, tau,
                                                                            block=b)
     elif kernel == "inverse_dynamics_derivatives":
@@ -136,18 +142,28 @@ KERNEL_ARGS = {"inverse_dynamics": lambda q, qd, qdd, tau: (q, qd, qdd),
                "mass_matrix": lambda q, qd, qdd, tau: (q,),
                "forward_dynamics": lambda q, qd, qdd, tau: (q, qd, tau),
                "inverse_dynamics_derivatives": lambda q, qd, qdd, tau: (q, qd, qdd),
-               "regressor": lambda q, qd, qdd, tau: (q, qd, qdd)}
+               "regressor": lambda q, qd, qdd, tau: (q, qd, qdd),
+               "grad_inverse_dynamics": lambda q, qd, qdd, tau: (q, qd, qdd),
+               "forward_dynamics_cholesky": lambda q, qd, qdd, tau: (q, qd, tau)}
 
 
 def lowering_rows(robot, model, kernels, batch, block):
     """Rows of seconds to trace and lower each Pallas kernel for CUDA (no GPU needed), with
-    the size of the lowered module's text (the Triton IR is embedded in it)."""
+    the size of the lowered module's text (the Triton IR is embedded in it);
+    ``grad_inverse_dynamics``: the reverse-mode gradient of a sum of squared torques in the
+    state through the fused rules (the ID and derivative kernels)."""
     states = [jnp.zeros((batch, n), model.dtype) for n in (model.nq, model.nv, model.nv,
                                                             model.nv)]
     rows = []
     for kernel in kernels:
         args = KERNEL_ARGS[kernel](*states)
-        fn = lambda *a, kernel=kernel: fused.BATCHED[kernel](model, *a, block=block)
+        batched = fused.BATCHED.get(kernel, fused.forward_dynamics_cholesky)
+        fn = lambda *a, batched=batched: batched(model, *a, block=block)
+        if kernel == "grad_inverse_dynamics":  # the public rule's kernels, not interpreted
+            fn = jax.grad(lambda *a: jnp.sum(jax.vmap(
+                lambda *s: fused.inverse_dynamics_one(
+                    model, *s, reference=jaxdyn.dynamics.chain_inverse_dynamics))(*a) ** 2),
+                argnums=(0, 1, 2))
         t0 = time.perf_counter()
         text = jax.jit(fn).trace(*args).lower(lowering_platforms=("cuda",)).as_text()
         rows.append(dict(robot=robot, kernel=kernel, dtype=str(model.dtype), batch=batch,

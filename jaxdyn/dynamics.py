@@ -258,7 +258,8 @@ def forward_dynamics(model: Model, q, qd, tau, f_ext=None):
     if path != "chain" and kernels.supports(model):
         return kernels.fused.forward_dynamics_one(
             model, q, qd, tau, f_ext, impl="xla" if path == "fused-xla" else "pallas",
-            interpret=compute.pallas_interpret(), reference=chain_inverse_dynamics)
+            interpret=compute.pallas_interpret(), reference=chain_inverse_dynamics,
+            single=_chain_forward_dynamics)
     return _chain_forward_dynamics(model, q, qd, tau, f_ext)
 
 

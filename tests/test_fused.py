@@ -106,6 +106,27 @@ def test_fused_forward_dynamics_matches_the_chain_kernels(kind, dtype):
         assert_close(qdd, ref, dtype, what=f"forward_dynamics ({path}, {kind})")
 
 
+#: The Cholesky route of FD on a fixed arm (f32), a free root (f64) through the Pallas kernel
+#: (interpreted), and on a branchy tree through the XLA program.
+CHOLESKY_CASES = [pytest.param(k, d, impl, id=f"{k}-{d.__name__}-{impl}") for k, d, impl in (
+    ("planar_2r", np.float32, "pallas"), ("free_pair", np.float64, "pallas"),
+    ("chain_branchy", np.float64, "xla"))]
+
+
+@pytest.mark.parametrize("kind, dtype, impl", CHOLESKY_CASES)
+def test_fused_cholesky_forward_dynamics_matches_the_chain_kernels(kind, dtype, impl):
+    """``fused.forward_dynamics_cholesky`` (M and its LTL^T factorisation in one kernel, with
+    wrenches) against the chain ABA."""
+    model = _model(kind, dtype)
+    q, qd, _, tau = stacked_states(model, range(3), dtype)
+    f_ext = jnp.asarray(np.random.default_rng(3).normal(size=(3, model.nbodies, 6)), dtype)
+    want = _forward_dynamics_jit(model.with_compute(kernels="chain"), q, qd, tau, f_ext)
+    got = jax.jit(fused.forward_dynamics_cholesky, static_argnames=("impl", "interpret"))(
+        model, q, qd, tau, f_ext, impl=impl, interpret=impl == "pallas")
+    assert got.dtype == dtype and got.shape == want.shape
+    assert_close(got, want, dtype)
+
+
 @pytest.mark.parametrize("kind, dtype", MASS_CASES)
 def test_fused_mass_matrix_matches_the_chain_kernels(kind, dtype):
     """M by the Pallas kernel (interpreted) and the XLA program (``XLA_TOO``), exactly
@@ -160,13 +181,14 @@ def test_derivatives_and_vmap_over_the_model(dtype=np.float64):
 
     @jax.jit
     def everything(m):
-        jac = jax.jacfwd(lambda v: jaxdyn.inverse_dynamics(m, q[0], v, qdd[0]))(qd[0])
+        jac = jax.vmap(jax.jacfwd(lambda *a: jaxdyn.inverse_dynamics(m, *a), argnums=1))(
+            q, qd, qdd)
         grad_state = jax.grad(loss, argnums=(1, 2, 3))(m, q, qd, qdd)
         grad_model = jax.grad(loss)(m, q, qd, qdd)
         scales = jnp.array([0.5, 1.0, 2.0], dtype)
         per_model = jax.vmap(lambda s: jaxdyn.inverse_dynamics(
             dataclasses.replace(m, mass=m.mass * s), q[0], qd[0], qdd[0]))(scales)
-        jac_M = jax.jacfwd(lambda x: jaxdyn.mass_matrix(m, x))(q[0])
+        jac_M = jax.vmap(jax.jacfwd(lambda x: jaxdyn.mass_matrix(m, x)))(q)
         return jac, grad_state, (grad_model.mass, grad_model.joint_axis), per_model, jac_M
 
     want = everything(model.with_compute(kernels="chain"))
@@ -342,6 +364,25 @@ def test_every_pallas_kernel_lowers_to_triton(dtype):
     assert set(calls) == set(fused.BATCHED)
     for name, args in calls.items():
         assert _lower_for_cuda(lambda *a, name=name: fused.BATCHED[name](model, *a), *args), name
+    assert _lower_for_cuda(lambda *a: fused.forward_dynamics_cholesky(model, *a),
+                           *calls["forward_dynamics"])
+
+
+def test_a_single_state_outside_vmap_runs_the_chain_kernels(dtype=np.float64):
+    """On the fused path one state outside ``vmap`` is computed by the chain kernels (no
+    pallas_call in its program) and a batch under ``vmap`` by the fused kernel (one)."""
+    model = _free_pair(dtype).with_compute(kernels="fused")
+    q, qd, qdd, tau = stacked_states(model, range(2), dtype)
+    pallas_calls = lambda fn, *a: str(jax.make_jaxpr(fn)(*a)).count("pallas_call")
+    for fn, args in ((lambda *s: jaxdyn.inverse_dynamics(model, *s), (q, qd, qdd)),
+                     (lambda *s: jaxdyn.forward_dynamics(model, *s), (q, qd, tau)),
+                     (lambda s: jaxdyn.mass_matrix(model, s), (q,)),
+                     (lambda *s: jaxdyn.inverse_dynamics_derivatives(model, *s), (q, qd, qdd)),
+                     (lambda *s: jaxdyn.regressor(model, *s), (q, qd, qdd))):
+        assert pallas_calls(fn, *(x[0] for x in args)) == 0
+        assert pallas_calls(jax.vmap(fn), *args) == 1
+    assert_close(jaxdyn.forward_dynamics(model, q[0], qd[0], tau[0]),
+                 jax.vmap(lambda *s: jaxdyn.forward_dynamics(model, *s))(q, qd, tau)[0], dtype)
 
 
 def test_coordinate_and_tangent_maps(dtype=np.float64):
@@ -365,15 +406,16 @@ def test_coordinate_and_tangent_maps(dtype=np.float64):
 
 
 def test_second_derivatives_through_the_fused_rules(dtype=np.float64):
-    """A Hessian through ID: the rules call the function itself, so the second order takes
-    them again (its own tangent through the chain kernels' jvp)."""
+    """A Hessian through ID, per state of a batch (vmapped, so the fused kernels run): the
+    rules call the function itself, so the second order takes them again (its own tangent
+    through the chain kernels' jvp)."""
     model = get("planar_2r", dtype)
-    q, qd, qdd, _ = stacked_states(model, range(1), dtype)
+    q, qd, qdd, _ = stacked_states(model, range(2), dtype)
 
     @jax.jit
     def hessian(m):
-        return jax.hessian(lambda x: jnp.sum(jaxdyn.inverse_dynamics(m, x, qd[0], qdd[0]) ** 2))(
-            q[0])
+        return jax.vmap(jax.hessian(lambda *a: jnp.sum(jaxdyn.inverse_dynamics(m, *a) ** 2)))(
+            q, qd, qdd)
 
     assert_close(hessian(model.with_compute(kernels="fused")),
                  hessian(model.with_compute(kernels="chain")), dtype)

@@ -21,13 +21,15 @@ Functions here are BATCHED: states are (B, nq) / (B, nv) arrays; results (B, nv)
 Local names follow ``kernels.chain``: ``X = (R, p)`` a body's pose in its parent, ``v``/``a``
 body twist / acceleration, ``f`` wrench, all in the body's frame (``jaxdyn.soa`` algebra).
 
-One file per algorithm (``rnea``, ``crba``, ``aba``, ``rnea_derivatives``,
-``torque_regressor``), each with its generator (``*_columns``) and its batched kernel;
-``topology`` the static model and the joints' code; ``programs`` the Pallas and XLA programs;
-``one_state`` the public functions' one-state form and its derivative rules.
+One file per algorithm (``rnea``, ``crba``, ``aba``, ``cholesky`` (FD by M's sparse
+factorisation), ``rnea_derivatives``, ``torque_regressor``), each with its generator
+(``*_columns``) and its batched kernel; ``topology`` the static model and the joints' code;
+``programs`` the Pallas and XLA programs; ``one_state`` the public functions' one-state form
+and its derivative rules.
 """
 
 from .aba import aba_columns, forward_dynamics
+from .cholesky import cholesky_columns, forward_dynamics_cholesky
 from .crba import crba_columns, mass_matrix
 from .one_state import (
                         BATCHED,
@@ -46,7 +48,8 @@ from .topology import FIELDS, IMPLS, OFFSET, WIDTH, Topology, parameters
 from .torque_regressor import regressor, regressor_columns
 
 __all__ = ["BATCHED", "FIELDS", "IMPLS", "OFFSET", "TANGENT_RULES", "WIDTH", "Topology",
-           "aba_columns", "coordinates_to_tangent", "crba_columns", "forward_dynamics",
+           "aba_columns", "cholesky_columns", "coordinates_to_tangent", "crba_columns",
+           "forward_dynamics", "forward_dynamics_cholesky",
            "forward_dynamics_one", "inverse_dynamics", "inverse_dynamics_derivatives",
            "inverse_dynamics_derivatives_one", "inverse_dynamics_one", "mass_matrix",
            "mass_matrix_one", "parameters", "regressor", "regressor_columns", "regressor_one",

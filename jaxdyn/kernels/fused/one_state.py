@@ -61,15 +61,25 @@ def _xla_one(name: str, model, *states):
     return _first(_batched(name, "xla", False, model, *map(add, states)))
 
 
+def _state_dtype(states):
+    """The dtype the batched kernels compute in: the states' common one (``programs.states``)."""
+    dtype = jnp.result_type(*(x for x in states if x is not None))
+    return dtype if jnp.issubdtype(dtype, jnp.floating) else jnp.result_type(float)
+
+
 @functools.cache
-def _vmappable(name: str, impl: str, interpret: bool):
+def _vmappable(name: str, impl: str, interpret: bool, single):
     """``BATCHED[name]`` of ONE state, whose ``jax.vmap`` is one call of the batched kernel (a
-    ``vmap`` over the model's numbers takes the same code on XLA: the kernel reads one set)."""
+    ``vmap`` over the model's numbers takes the same code on XLA: the kernel reads one set).
+    Outside ``vmap`` the state is ``single``'s, the same function on the chain kernels: a
+    block of one state would waste the kernel, and ``custom_vmap`` traces this unbatched
+    function even when it is vmapped, which for the unrolled tree costs seconds (Talos's
+    derivative kernel: 17.5 s to trace and lower for CUDA through here, 8.1 s batched)."""
 
     @jax.custom_batching.custom_vmap
     def one(model, *states):
-        add = lambda x: None if x is None else x[None]
-        return _first(_batched(name, impl, interpret, model, *map(add, states)))
+        out = single(model, *states)
+        return jax.tree_util.tree_map(lambda x: x.astype(_state_dtype(states)), out)
 
     @one.def_vmap
     def one_vmap(axis_size, in_batched, model, *states):
@@ -247,6 +257,17 @@ TANGENT_RULES = {"inverse_dynamics": _inverse_dynamics_tangent,
                  "regressor": _reference_rule}
 
 
+def _chain_partials():
+    """``derivatives.chain_rnea_partials``: the chain kernels' analytical RNEA derivatives
+    (imported here: ``jaxdyn.derivatives`` imports the kernels)."""
+    from ...derivatives import chain_rnea_partials
+    return chain_rnea_partials
+
+
+#: The single-state function on the chain kernels where it is not the reference.
+_SINGLE = {"inverse_dynamics_derivatives": _chain_partials}
+
+
 def _general_regressor():
     """``regression.general_regressor``: the regressor on the general kernels (imported here:
     ``jaxdyn.regression`` imports the kernels)."""
@@ -255,18 +276,19 @@ def _general_regressor():
 
 
 @functools.cache
-def _one_state(name: str, impl: str, interpret: bool, reference):
+def _one_state(name: str, impl: str, interpret: bool, reference, single=None):
     """``(model, *state) -> result`` of ONE state by ``BATCHED[name]``: batched by
     ``_vmappable``, differentiated by ``TANGENT_RULES[name]`` (section notes). ``reference``:
     the same function by other kernels (inverse dynamics for ``"forward_dynamics"`` and
-    ``"inverse_dynamics"``)."""
-    one = _vmappable(name, impl, interpret)
+    ``"inverse_dynamics"``); ``single``: the function on the chain kernels for a state
+    outside ``vmap`` (``reference`` where None)."""
+    one = _vmappable(name, impl, interpret, reference if single is None else single)
     rule = TANGENT_RULES[name]
 
     def kernel(other):
         ref = {"inverse_dynamics_derivatives": lambda: _partials_of(reference),
                "regressor": _general_regressor}.get(other, lambda: reference)()
-        return _one_state(other, impl, interpret, ref)
+        return _one_state(other, impl, interpret, ref, _SINGLE.get(other, lambda: None)())
 
     @jax.custom_jvp
     def differentiable(model, *states):
@@ -283,9 +305,10 @@ def _one_state(name: str, impl: str, interpret: bool, reference):
 def inverse_dynamics_one(model: Model, q, qd, qdd, f_ext=None, *, reference,
                          impl: str = "pallas", interpret: bool = False):
     """``dynamics.inverse_dynamics`` of ONE state (nq,), (nv,), (nv,) [, (nbodies, 6)] by the
-    fused kernel: under ``jax.vmap`` the batch runs as one kernel call; ``jax.jvp``,
-    ``jax.grad`` and ``jax.jacfwd`` are exact (``_one_state``). ``reference``: the same
-    function of ``(model, q, qd, qdd, f_ext)`` by other kernels."""
+    fused kernel: under ``jax.vmap`` the batch runs as one kernel call (outside it, by
+    ``reference``); ``jax.jvp``, ``jax.grad`` and ``jax.jacfwd`` are exact (``_one_state``).
+    ``reference``: the same function of ``(model, q, qd, qdd, f_ext)`` by the chain
+    kernels."""
     return _one_state("inverse_dynamics", impl, interpret, reference)(model, q, qd, qdd, f_ext)
 
 
@@ -296,12 +319,15 @@ def mass_matrix_one(model: Model, q, *, reference, impl: str = "pallas",
     return _one_state("mass_matrix", impl, interpret, reference)(model, q)
 
 
-def forward_dynamics_one(model: Model, q, qd, tau, f_ext=None, *, reference,
+def forward_dynamics_one(model: Model, q, qd, tau, f_ext=None, *, reference, single,
                          impl: str = "pallas", interpret: bool = False):
     """``dynamics.forward_dynamics`` of ONE state by the fused kernel (as
     ``inverse_dynamics_one``); ``reference(model, q, qd, qdd, f_ext)``: INVERSE dynamics by
-    other kernels, for the tangents of the model's numbers and of ``f_ext``."""
-    return _one_state("forward_dynamics", impl, interpret, reference)(model, q, qd, tau, f_ext)
+    other kernels, for the tangents of the model's numbers and of ``f_ext``;
+    ``single(model, q, qd, tau, f_ext)``: forward dynamics by the chain kernels (a state
+    outside ``vmap``)."""
+    return _one_state("forward_dynamics", impl, interpret, reference, single)(
+        model, q, qd, tau, f_ext)
 
 
 def inverse_dynamics_derivatives_one(model: Model, q, qd, qdd, f_ext=None, *, reference,
@@ -310,7 +336,7 @@ def inverse_dynamics_derivatives_one(model: Model, q, qd, qdd, f_ext=None, *, re
     q's tangent space) of ONE state by the fused kernel (as ``inverse_dynamics_one``);
     ``reference``: inverse dynamics by other kernels (for second derivatives)."""
     return _one_state("inverse_dynamics_derivatives", impl, interpret,
-                      _partials_of(reference))(model, q, qd, qdd, f_ext)
+                      _partials_of(reference), _chain_partials())(model, q, qd, qdd, f_ext)
 
 
 def regressor_one(model: Model, q, qd, qdd, *, impl: str = "pallas", interpret: bool = False):
