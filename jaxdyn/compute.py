@@ -18,7 +18,8 @@ measurements):
   mode on a CPU, for tests), ``"fused-xla"`` (the same unrolled code left to XLA). The
   fused kernels serve ``inverse_dynamics`` (and the bias and gravity forces), ``mass_matrix``,
   ``forward_dynamics``, both derivative functions and ``regressor`` (and the derivative rules
-  of the first three); they become the GPUs' default once measured there (``BACKEND_KERNELS``).
+  of the first three) under ``jax.vmap``; a single state outside it takes the chain kernels.
+  They become the GPUs' default once measured there (``BACKEND_KERNELS``).
 
 They are a model's static field ``Model.compute = (products, strategy, kernels)``, so a model with
 other options is another jit cache entry (a change recompiles; nothing global is mutated):

@@ -29,8 +29,9 @@ BATCHED = {"inverse_dynamics": inverse_dynamics, "mass_matrix": mass_matrix,
 # ---- one state, as the public functions take it ----------------------------------------------
 #
 # Each public function of ONE state becomes ``_one_state(name, ...)``: a ``custom_vmap`` (its
-# ``jax.vmap`` runs the batched kernel once) under a ``custom_jvp`` whose tangents are exact
-# and linear in the input tangents, so reverse mode transposes them:
+# ``jax.vmap`` runs the batched kernel once; a state outside ``vmap`` runs the chain kernels)
+# under a ``custom_jvp`` whose tangents are exact and linear in the input tangents, so reverse
+# mode transposes them:
 #
 # * inverse dynamics: ``d tau = dID/dq dq + dID/dqd dqd + M dqdd``, the three matrices from the
 #   fused derivative kernel (``inverse_dynamics_derivatives``);
