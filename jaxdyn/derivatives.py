@@ -26,7 +26,7 @@ import jax.numpy as jnp
 
 from . import compute, cores, dynamics, kernels, linalg
 from .checks import check_external_forces, check_state
-from .dynamics import forward_dynamics, free_armature_forces, mass_matrix, rigid_body_forces
+from .dynamics import forward_dynamics, mass_matrix, rigid_body_forces
 from .joints import integrate_configuration
 from .model import Model
 
@@ -41,17 +41,8 @@ def _rnea_partials(model: Model, q, qd, qdd, f_ext):
             model, q, qd, qdd, f_ext, impl="xla" if path == "fused-xla" else "pallas",
             interpret=compute.pallas_interpret(), reference=dynamics.chain_inverse_dynamics)
     if kernels.supports(model):
-        return chain_rnea_partials(model, q, qd, qdd, f_ext)
+        return dynamics.chain_rnea_partials(model, q, qd, qdd, f_ext)
     return (*_rnea_partials_autodiff(model, q, qd, qdd, f_ext), mass_matrix(model, q))
-
-
-def chain_rnea_partials(model: Model, q, qd, qdd, f_ext):
-    """``_rnea_partials`` by the chain kernels' analytical recursions (a model they take; the
-    fused path's single states)."""
-    dq, dqd, M = kernels.rnea_derivatives(model, q, qd, qdd, f_ext)
-    if model.has_floating_base:  # the free joints' armature velocity term
-        dqd = dqd + jax.jacfwd(lambda v: free_armature_forces(model, v))(qd)
-    return dq, dqd, M + jnp.diag(model.armature.astype(M.dtype))
 
 
 def _rnea_partials_autodiff(model: Model, q, qd, qdd, f_ext):

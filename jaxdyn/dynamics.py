@@ -153,6 +153,16 @@ def chain_inverse_dynamics(model: Model, q, qd, qdd, f_ext):
     return rigid_body_forces(model, q, qd, qdd, f_ext) + model.armature * qdd
 
 
+def chain_rnea_partials(model: Model, q, qd, qdd, f_ext):
+    """(d ID / d q (tangent space), d ID / d qd, M) by the chain kernels' analytical recursions
+    (``derivatives.inverse_dynamics_derivatives`` on a model they take; the fused path's
+    single states)."""
+    dq, dqd, M = kernels.rnea_derivatives(model, q, qd, qdd, f_ext)
+    if model.has_floating_base:  # the free joints' armature velocity term
+        dqd = dqd + jax.jacfwd(lambda v: free_armature_forces(model, v))(qd)
+    return dq, dqd, M + jnp.diag(model.armature.astype(M.dtype))
+
+
 @jax.jit
 @cores.spread_batch
 @compute.scoped

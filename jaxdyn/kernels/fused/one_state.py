@@ -259,9 +259,9 @@ TANGENT_RULES = {"inverse_dynamics": _inverse_dynamics_tangent,
 
 
 def _chain_partials():
-    """``derivatives.chain_rnea_partials``: the chain kernels' analytical RNEA derivatives
-    (imported here: ``jaxdyn.derivatives`` imports the kernels)."""
-    from ...derivatives import chain_rnea_partials
+    """``dynamics.chain_rnea_partials``: the chain kernels' analytical RNEA derivatives
+    (imported here: ``jaxdyn.dynamics`` imports the kernels)."""
+    from ...dynamics import chain_rnea_partials
     return chain_rnea_partials
 
 
@@ -269,11 +269,9 @@ def _chain_partials():
 _SINGLE = {"inverse_dynamics_derivatives": _chain_partials}
 
 
-def _general_regressor():
-    """``regression.general_regressor``: the regressor on the general kernels (imported here:
-    ``jaxdyn.regression`` imports the kernels)."""
-    from ...regression import general_regressor
-    return general_regressor
+#: The regressor's single states and derivatives: its own program on XLA (the general
+#: regressor is a layer above the kernels).
+_regressor_xla = functools.partial(_xla_one, "regressor")
 
 
 @functools.cache
@@ -288,7 +286,7 @@ def _one_state(name: str, impl: str, interpret: bool, reference, single=None):
 
     def kernel(other):
         ref = {"inverse_dynamics_derivatives": lambda: _partials_of(reference),
-               "regressor": _general_regressor}.get(other, lambda: reference)()
+               "regressor": lambda: _regressor_xla}.get(other, lambda: reference)()
         return _one_state(other, impl, interpret, ref, _SINGLE.get(other, lambda: None)())
 
     @jax.custom_jvp
@@ -342,5 +340,6 @@ def inverse_dynamics_derivatives_one(model: Model, q, qd, qdd, f_ext=None, *, re
 
 def regressor_one(model: Model, q, qd, qdd, *, impl: str = "pallas", interpret: bool = False):
     """``regression.regressor`` (nv, 10 nbodies + 3 nv) of ONE state by the fused kernel (as
-    ``inverse_dynamics_one``); its derivatives: ``jax.jvp`` of the general regressor."""
-    return _one_state("regressor", impl, interpret, _general_regressor())(model, q, qd, qdd)
+    ``inverse_dynamics_one``); outside ``vmap`` and for its derivatives, the same generated
+    code on XLA."""
+    return _one_state("regressor", impl, interpret, _regressor_xla)(model, q, qd, qdd)

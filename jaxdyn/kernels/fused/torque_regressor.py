@@ -21,11 +21,10 @@ state (``regression`` has the same regressor on the general kernels, by the wren
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
 from ... import soa
-from ...model import Model
+from ...model import FREE, Model
 from .programs import once_on, run, states
 from .rnea import body_motions
 from .topology import Topology, dof_motions
@@ -77,8 +76,6 @@ def regressor(model: Model, q, qd, qdd, *, impl: str = "pallas", block: int = 12
     (B, nv), (B, nv) -> Y (B, nv, 10 nbodies + 3 nv), columns as ``jaxdyn.regressor``'s (the
     bodies' parameters, then armature, viscous damping and Coulomb friction per dof). The
     bodies' columns come from the kernel, the three diagonal blocks from XLA."""
-    from ...regression import joint_columns
-
     top = Topology.of(model)
     inputs = states(top, q=q, qd=qd, qdd=qdd)
     generate = lambda param, cols: regressor_columns(
@@ -87,6 +84,17 @@ def regressor(model: Model, q, qd, qdd, *, impl: str = "pallas", block: int = 12
     out = run(generate, model, inputs, top.nv * 10 * top.nbodies, impl, block, interpret,
               f"jaxdyn_regressor_{top.nbodies}b")
     bodies = out.reshape(out.shape[0], top.nv, 10 * top.nbodies)
-    qd_, qdd_ = inputs["qd"], inputs["qdd"]
-    return jnp.concatenate([bodies, jax.vmap(joint_columns, (None, 0, 0))(model, qd_, qdd_)],
-                           axis=-1)
+    return jnp.concatenate([bodies, joint_columns(top, inputs["qd"], inputs["qdd"])], axis=-1)
+
+
+def joint_columns(top: Topology, qd, qdd):
+    """(B, nv, 3 nv): the regressor's diagonal blocks of the armature (``qdd``, plus ``w x v``
+    on each free joint's linear dofs), viscous damping (``qd``) and Coulomb friction
+    (``sign(qd)``), as ``regression``'s (batched: (B, nv) states)."""
+    rate = qdd
+    for b in range(top.nbodies):
+        if top.joint_types[b] == FREE:
+            o = top.v_offsets[b]
+            rate = rate.at[:, o + 3:o + 6].add(jnp.cross(qd[:, o:o + 3], qd[:, o + 3:o + 6]))
+    eye = jnp.eye(top.nv, dtype=qd.dtype)
+    return jnp.concatenate([x[:, :, None] * eye for x in (rate, qd, jnp.sign(qd))], axis=-1)
