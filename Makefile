@@ -32,7 +32,7 @@ lint: $(STAMP_TEST)
 # (tests/conftest.py; docs/testing.md has the times, `python tests/suite_times.py` measures).
 PYTEST_WORKERS ?= 2
 
-# Everything (what CI runs; not needed to use the library): about 25 minutes on 2 cores from a
+# Everything (what CI runs; not needed to use the library): about 26 minutes on 2 cores from a
 # fresh clone (docs/testing.md has the times), about 16 once the compilation cache holds a run's
 # executables.
 test: $(STAMP_TEST) lint
