@@ -5,6 +5,7 @@
 #   .whl/: the wheels (mujoco, mujoco-core, mujoco-mjx, frax, jaxsim and their non-jax
 #   dependencies, Python 3.12 manylinux; .whl/fallback/: absl-py, etils, installed only where
 #   missing); wheels/ is installed too where present.
+# FUSED="--robots ..." runs benchmarks.fused first; with no arguments benchmarks.run is skipped.
 # then run it with carry [".whl", "benchmarks/device_robots"]; results go to $OUT.
 # Without Pinocchio there, frax and jaxsim are checked against jaxdyn's float64 kernels.
 set -u
@@ -48,4 +49,8 @@ fi
 if [ "${PRODUCTS:-}" != "" ]; then
   python -m benchmarks.products $PRODUCTS --out "$OUT/products_gpu.json" 2>&1 | grep -v "warp"
 fi
+if [ "${FUSED:-}" != "" ]; then
+  python -m benchmarks.fused $FUSED --out "$OUT/fused_gpu.json" 2>&1 | grep -v "warp"
+fi
+[ $# -eq 0 ] && exit 0
 python -m benchmarks.run "$@" --partial "$OUT/gpu_partial.json" --out "$OUT/gpu.json" 2>&1 | grep -v "warp"
