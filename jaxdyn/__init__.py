@@ -4,7 +4,7 @@ Every kernel takes a ``Model`` and the arrays of ONE configuration, is ``jit``-,
 ``grad``-able, and never mutates anything. Conventions are stated in ``jaxdyn.spatial``.
 """
 
-from . import centroidal, contacts, cores, coupling, parallel, robots, spatial
+from . import centroidal, collision, contacts, cores, coupling, parallel, robots, spatial
 from .batching import chunked, map_batched
 from .builder import ModelBuilder, ModelError
 from .model import UnknownNameError
@@ -71,12 +71,17 @@ from .joints import random_configuration
 from .kinematics import body_velocities
 from .kinematics import forward_kinematics
 from .kinematics import frame_poses
+from .forward import WorldForward
+from .forward import world_forward
 from .io.mujoco import from_mujoco
 from .io.mujoco import load_mjcf
 from .io.mujoco import to_mjcf
 from .io.urdf import load_urdf
 from .io.urdf import load_urdf_string
+from .io.scene import load_scene
 from .model import Model
+from .world import Options
+from .world import World
 
 __version__ = "0.1.0"
 
@@ -84,6 +89,7 @@ __all__ = [
     "center_of_mass",
     "center_of_mass_velocity",
     "centroidal",
+    "collision",
     "contacts",
     "cores",
     "centroidal_inertia",
@@ -94,6 +100,9 @@ __all__ = [
     "total_mass",
     "Model",
     "ModelBuilder",
+    "Options",
+    "World",
+    "WorldForward",
     "ModelError",
     "UnknownNameError",
     "aba",
@@ -134,6 +143,7 @@ __all__ = [
     "kinetic_energy",
     "lagrangian",
     "load_mjcf",
+    "load_scene",
     "load_urdf",
     "load_urdf_string",
     "local_chart",
@@ -160,4 +170,5 @@ __all__ = [
     "to_mjcf",
     "trajectory_inverse_dynamics",
     "with_inertial_parameters",
+    "world_forward",
 ]

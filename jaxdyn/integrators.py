@@ -45,13 +45,22 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from . import compute, linalg, spatial
+from . import compute, linalg
 from .checks import check_state, check_vector
-from .contacts import constrain, constrained_forward_dynamics, impulse_dynamics
+from .contacts import Contacts, constrain, constrained_forward_dynamics, impulse_dynamics
+from .forward import forward_in_world
 from .dynamics import forward_dynamics, inverse_dynamics, mass_matrix
 from .joint_types import joint_type
-from .joints import difference_configuration, free_joints, integrate_configuration
+from .joints import (
+    body_acceleration,
+    body_velocity,
+    difference_configuration,
+    integrate_configuration,
+    world_acceleration,
+    world_velocity,
+)
 from .model import Model
+from .world import World, check_world
 
 SEMI_IMPLICIT_EULER = "semi_implicit_euler"
 SEMI_IMPLICIT_EULER_EXPLICIT_DAMPING = "semi_implicit_euler_explicit_damping"
@@ -68,43 +77,12 @@ def _check_method(method: str):
         raise ValueError(f"unknown integration method {method!r}; expected one of {METHODS}")
 
 
-def _world_velocity(model: Model, q, qd):
-    """``qd`` with every free joint's body-frame linear velocity ``v`` replaced by ``R v``."""
-    for _, sq, sv in free_joints(model):
-        R = spatial.quat_to_matrix(q[sq][3:7])
-        qd = qd.at[sv.start + 3:sv.stop].set(R @ qd[sv][3:6])
-    return qd
-
-
-def _body_velocity(model: Model, q, w):
-    """Inverse of ``_world_velocity`` at ``q``."""
-    for _, sq, sv in free_joints(model):
-        R = spatial.quat_to_matrix(q[sq][3:7])
-        w = w.at[sv.start + 3:sv.stop].set(R.T @ w[sv][3:6])
-    return w
-
-
-def _world_acceleration(model: Model, q, qd, qdd):
-    """Time derivative of ``_world_velocity``: free joints' linear part ``R (vdot + w x v)``."""
-    for _, sq, sv in free_joints(model):
-        R = spatial.quat_to_matrix(q[sq][3:7])
-        w, v = qd[sv][0:3], qd[sv][3:6]
-        qdd = qdd.at[sv.start + 3:sv.stop].set(R @ (qdd[sv][3:6] + jnp.cross(w, v)))
-    return qdd
-
-
-def _body_acceleration(model: Model, q, qd, wdot):
-    """Inverse of ``_world_acceleration`` at ``(q, qd)``."""
-    for _, sq, sv in free_joints(model):
-        R = spatial.quat_to_matrix(q[sq][3:7])
-        w, v = qd[sv][0:3], qd[sv][3:6]
-        wdot = wdot.at[sv.start + 3:sv.stop].set(R.T @ wdot[sv][3:6] - jnp.cross(w, v))
-    return wdot
-
-
-def _qdd(model: Model, q, qd, tau, f_ext, contacts=None):
+def _qdd(model: Model, q, qd, tau, f_ext, contacts=None, dt=None):
     """Accelerations under ``tau`` and the passive damping ``-damping * qd`` (and the active
-    contacts of ``contacts``, if given)."""
+    contacts of ``contacts``, if given: rigid ``Contacts``, or a ``World``'s soft constraints,
+    MuJoCo's ``mj_forward`` for a step ``dt``)."""
+    if isinstance(contacts, World):
+        return forward_in_world(model, contacts, q, qd, tau, dt, f_ext).qdd
     if contacts is not None:
         return constrained_forward_dynamics(model, q, qd, tau - model.damping * qd, contacts)[0]
     return forward_dynamics(model, q, qd, tau - model.damping * qd, f_ext)
@@ -112,24 +90,24 @@ def _qdd(model: Model, q, qd, tau, f_ext, contacts=None):
 
 def _semi_implicit_euler(model, q, qd, tau, dt, f_ext, contacts=None, implicit_damping=True):
     # a: d/dt of the world velocity, in the step's body coordinates (T^-1 of it)
-    if implicit_damping and contacts is not None:
+    if implicit_damping and isinstance(contacts, Contacts):
         # the constrained accelerations of the implicitly damped inertia M + dt D: the free
         # ones of M + dt D (as below, in q's own coordinates), then the contacts' forces
         M = mass_matrix(model, q)
         M_damped = M + dt * jnp.diag(model.damping.astype(M.dtype))
         free = linalg.spd_solve(M_damped, M @ _qdd(model, q, qd, tau, f_ext))
         qdd = constrain(model, q, qd, free, M_damped, contacts)[0]
-        a = _body_velocity(model, q, _world_acceleration(model, q, qd, qdd))
+        a = body_velocity(model, q, world_acceleration(model, q, qd, qdd))
         implicit_damping = False
     else:
-        a = _body_velocity(model, q, _world_acceleration(model, q, qd,
-                                                         _qdd(model, q, qd, tau, f_ext, contacts)))
+        a = body_velocity(model, q, world_acceleration(
+            model, q, qd, _qdd(model, q, qd, tau, f_ext, contacts, dt)))
     if implicit_damping:  # (M + dt D) a_implicit = M a_explicit (MuJoCo's Euler)
         M = mass_matrix(model, q)
         a = linalg.spd_solve(M + dt * jnp.diag(model.damping.astype(M.dtype)), M @ a)
-    w = _world_velocity(model, q, qd) + dt * _world_velocity(model, q, a)
-    q_next = integrate_configuration(model, q, _body_velocity(model, q, w), dt)
-    return q_next, _body_velocity(model, q_next, w)
+    w = world_velocity(model, q, qd) + dt * world_velocity(model, q, a)
+    q_next = integrate_configuration(model, q, body_velocity(model, q, w), dt)
+    return q_next, body_velocity(model, q_next, w)
 
 
 def _semi_implicit_euler_explicit_damping(model, q, qd, tau, dt, f_ext, contacts=None):
@@ -164,24 +142,24 @@ def _algebra_rates(model: Model, theta, w):
 def _rk4(model, q, qd, tau, dt, f_ext, contacts=None):
     """Runge-Kutta-Munthe-Kaas RK4: stage i sits at ``q (+) theta_i`` with ``theta_i = dt sum_j
     a_ij k_j`` in the Lie algebra of each joint, ``k_j`` the stage rates."""
-    w0 = _world_velocity(model, q, qd)
+    w0 = world_velocity(model, q, qd)
     rates, accelerations = [], []  # k_i (algebra rates) and d/dt of the world velocity
     for a in _RK4_A:
         theta = dt * sum(aj * kj for aj, kj in zip(a, rates)) if a else jnp.zeros_like(w0)
         if a:
-            q_i = integrate_configuration(model, q, _body_velocity(model, q, theta / dt), dt)
+            q_i = integrate_configuration(model, q, body_velocity(model, q, theta / dt), dt)
             w_i = w0 + dt * sum(aj * acc for aj, acc in zip(a, accelerations))
         else:
             q_i, w_i = q, w0
-        qd_i = _body_velocity(model, q_i, w_i)
+        qd_i = body_velocity(model, q_i, w_i)
         rates.append(_algebra_rates(model, theta, w_i))
-        accelerations.append(_world_acceleration(model, q_i, qd_i,
+        accelerations.append(world_acceleration(model, q_i, qd_i,
                                                  _qdd(model, q_i, qd_i, tau, f_ext,
-                                                      contacts)))
+                                                      contacts, dt)))
     k_mean = sum(b * k for b, k in zip(_RK4_B, rates))
     wdot_mean = sum(b * acc for b, acc in zip(_RK4_B, accelerations))
-    q_next = integrate_configuration(model, q, _body_velocity(model, q, k_mean), dt)
-    return q_next, _body_velocity(model, q_next, w0 + dt * wdot_mean)
+    q_next = integrate_configuration(model, q, body_velocity(model, q, k_mean), dt)
+    return q_next, body_velocity(model, q_next, w0 + dt * wdot_mean)
 
 
 _STEPPERS = {SEMI_IMPLICIT_EULER: _semi_implicit_euler,
@@ -192,7 +170,7 @@ _STEPPERS = {SEMI_IMPLICIT_EULER: _semi_implicit_euler,
 @functools.partial(jax.jit, static_argnames=("method",))
 @compute.scoped
 def step(model: Model, q, qd, tau, dt, method: str = SEMI_IMPLICIT_EULER, f_ext=None,
-         contacts=None):
+         contacts=None, world=None):
     """One time step of the equations of motion under the joint forces ``tau``.
 
     Args:
@@ -203,26 +181,35 @@ def step(model: Model, q, qd, tau, dt, method: str = SEMI_IMPLICIT_EULER, f_ext=
         contacts: optional ``jaxdyn.contacts.Contacts``: the accelerations are the
             constrained ones (``constrained_forward_dynamics``'s; for the default method,
             those of its implicitly damped inertia ``M + dt D``: ``jaxdyn.contacts.constrain``).
+        world: optional ``jaxdyn.World`` (``jaxdyn.load_scene``): the accelerations are
+            MuJoCo's ``mj_forward``'s (``jaxdyn.world_forward``: contacts found by collision,
+            joint limits, friction loss, springs), so the default method is ``mj_step`` with
+            MuJoCo's Euler integrator and ``"rk4"`` its RK4 (collision at every stage).
     Returns:
         (q_next (nq,), qd_next (nv,)).
     """
     _check_method(method)
-    _check_contacts(method, f_ext, contacts)
+    held = _held(model, f_ext, contacts, world)
     q, qd, tau = check_state(model, q=q, qd=qd, tau=tau)
-    return _STEPPERS[method](model, q, qd, tau, jnp.asarray(dt, model.dtype), f_ext, contacts)
+    return _STEPPERS[method](model, q, qd, tau, jnp.asarray(dt, model.dtype), f_ext, held)
 
 
-def _check_contacts(method, f_ext, contacts):
-    if contacts is None:
-        return
-    if f_ext is not None:
+def _held(model, f_ext, contacts, world):
+    """What constrains the robot: rigid ``contacts``, a ``world``, or None (checked)."""
+    if world is not None:
+        if contacts is not None:
+            raise ValueError("pass rigid `contacts` or a `world`, not both")
+        check_world(model, world)
+        return world
+    if contacts is not None and f_ext is not None:
         raise ValueError("contacts and f_ext together are not supported: pass one")
+    return contacts
 
 
 @functools.partial(jax.jit, static_argnames=("method", "remat"))
 @compute.scoped
 def rollout(model: Model, q0, qd0, taus, dt, method: str = SEMI_IMPLICIT_EULER, f_ext=None,
-            remat: bool = False, contacts=None, schedule=None):
+            remat: bool = False, contacts=None, schedule=None, world=None):
     """Simulate ``T`` steps from ``(q0, qd0)`` under the torque sequence ``taus`` (a
     ``lax.scan`` of ``step``).
 
@@ -240,6 +227,7 @@ def rollout(model: Model, q0, qd0, taus, dt, method: str = SEMI_IMPLICIT_EULER, 
             ``contacts.active`` throughout). A contact that becomes active at a step first
             stops its velocity by an impact (``impulse_dynamics``, restitution 0), as
             contact-implicit schedules need.
+        world: optional ``jaxdyn.World``: every step is MuJoCo's (see ``step``).
     Returns:
         (q (T + 1, nq), qd (T + 1, nv)): the initial state, then the state after each step.
     """
@@ -257,7 +245,7 @@ def rollout(model: Model, q0, qd0, taus, dt, method: str = SEMI_IMPLICIT_EULER, 
             raise ValueError(f"`f_ext` must have shape (nbodies, 6) = {(model.nbodies, 6)} or "
                              f"(T, nbodies, 6) = {(taus.shape[0], model.nbodies, 6)}, got "
                              f"shape {tuple(jnp.shape(f_ext))}")
-    _check_contacts(method, f_ext, contacts)
+    held = _held(model, f_ext, contacts, world)
     if schedule is not None:
         if contacts is None:
             raise ValueError("a contact `schedule` needs `contacts`")
@@ -272,11 +260,11 @@ def rollout(model: Model, q0, qd0, taus, dt, method: str = SEMI_IMPLICIT_EULER, 
     def body(carry, inputs):
         q, qd, before = carry
         tau, f, now = inputs
-        held = contacts
+        now_held = held
         if schedule is not None:
             qd = impulse_dynamics(model, q, qd, contacts.replace(active=now & ~before))[0]
-            held, before = contacts.replace(active=now), now
-        q, qd = stepper(model, q, qd, tau, dt, f if per_step else f_ext, held)
+            now_held, before = contacts.replace(active=now), now
+        q, qd = stepper(model, q, qd, tau, dt, f if per_step else f_ext, now_held)
         return (q, qd, before), (q, qd)
 
     if remat:
@@ -333,11 +321,11 @@ def euler_torques(model: Model, q, qd0, dt, method: str = SEMI_IMPLICIT_EULER):
     qd0 = check_vector(model, "qd0", qd0, model.nv, "nv")
     dt = jnp.asarray(dt, model.dtype)
     u = jax.vmap(lambda a, b: difference_configuration(model, a, b, dt))(q[:-1], q[1:])
-    w_next = jax.vmap(lambda a, v: _world_velocity(model, a, v))(q[:-1], u)
-    qd_next = jax.vmap(lambda a, w: _body_velocity(model, a, w))(q[1:], w_next)
+    w_next = jax.vmap(lambda a, v: world_velocity(model, a, v))(q[:-1], u)
+    qd_next = jax.vmap(lambda a, w: body_velocity(model, a, w))(q[1:], w_next)
     qd = jnp.concatenate([qd0[None], qd_next])
-    w_now = jax.vmap(lambda a, v: _world_velocity(model, a, v))(q[:-1], qd[:-1])
-    qdd = jax.vmap(lambda a, v, wd: _body_acceleration(model, a, v, wd))(
+    w_now = jax.vmap(lambda a, v: world_velocity(model, a, v))(q[:-1], qd[:-1])
+    qdd = jax.vmap(lambda a, v, wd: body_acceleration(model, a, v, wd))(
         q[:-1], qd[:-1], (w_next - w_now) / dt)
     damped = u if method == SEMI_IMPLICIT_EULER else qd[:-1]
     taus = trajectory_inverse_dynamics(model, q[:-1], qd[:-1], qdd) + model.damping * damped

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import compute
+from . import compute, spatial
 from .joint_types import FREE, JOINT_DIMS, joint_type
 from .model import Model
 
@@ -185,3 +185,55 @@ def difference_configuration(model: Model, q0, q1, dt):
     return _per_joint(model, [
         joint_type(jt).difference(q0[model.q_slice(i)], q1[model.q_slice(i)], dt)
         for i, jt in enumerate(model.joint_types)])
+
+
+# --------------------------------------------------------------------------------------------
+# MuJoCo's velocity coordinates: a free joint's linear velocity in the world frame
+
+
+def world_velocity(model: Model, q, qd):
+    """MuJoCo's ``qvel`` coordinates in jaxdyn's dof order: ``qd`` (nv,) with every free
+    joint's body-frame linear velocity ``v`` replaced by ``R v`` (the world-frame velocity of
+    the body origin)."""
+    for _, sq, sv in free_joints(model):
+        R = spatial.quat_to_matrix(q[sq][3:7])
+        qd = qd.at[sv.start + 3:sv.stop].set(R @ qd[sv][3:6])
+    return qd
+
+
+def body_velocity(model: Model, q, w):
+    """Inverse of ``world_velocity`` at ``q``."""
+    for _, sq, sv in free_joints(model):
+        R = spatial.quat_to_matrix(q[sq][3:7])
+        w = w.at[sv.start + 3:sv.stop].set(R.T @ w[sv][3:6])
+    return w
+
+
+def world_acceleration(model: Model, q, qd, qdd):
+    """Time derivative of ``world_velocity``: free joints' linear part ``R (vdot + w x v)``."""
+    for _, sq, sv in free_joints(model):
+        R = spatial.quat_to_matrix(q[sq][3:7])
+        w, v = qd[sv][0:3], qd[sv][3:6]
+        qdd = qdd.at[sv.start + 3:sv.stop].set(R @ (qdd[sv][3:6] + jnp.cross(w, v)))
+    return qdd
+
+
+def body_acceleration(model: Model, q, qd, wdot):
+    """Inverse of ``world_acceleration`` at ``(q, qd)``."""
+    for _, sq, sv in free_joints(model):
+        R = spatial.quat_to_matrix(q[sq][3:7])
+        w, v = qd[sv][0:3], qd[sv][3:6]
+        wdot = wdot.at[sv.start + 3:sv.stop].set(R.T @ wdot[sv][3:6] - jnp.cross(w, v))
+    return wdot
+
+
+def world_velocity_matrix(model: Model, q):
+    """``W`` (nv, nv) with ``world_velocity(model, q, qd) == W @ qd``: the identity with each
+    free joint's rotation ``R`` on its linear dofs (orthogonal, so ``W^-1 = W^T``)."""
+    dtype = jnp.result_type(q, model.dtype)
+    W = jnp.eye(model.nv, dtype=dtype)
+    for _, sq, sv in free_joints(model):
+        R = spatial.quat_to_matrix(q[sq][3:7])
+        W = W.at[sv.start + 3:sv.stop, sv.start + 3:sv.stop].set(R)
+    return W
+

@@ -54,14 +54,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import compute, cores, linalg, spatial, tree
-from .checks import check_state
-from .derivatives import _rnea_partials
-from .dynamics import body_motion, forward_dynamics, inverse_dynamics, mass_matrix
-from .jacobians import _resolve, _target_motion, _target_pose
-from .joints import integrate_configuration
-from .kinematics import dof_axes, parent_transforms, world_transforms
-from .model import Model
+from .. import compute, cores, linalg, spatial, tree
+from ..checks import check_state
+from ..derivatives import _rnea_partials
+from ..dynamics import body_motion, forward_dynamics, inverse_dynamics, mass_matrix
+from ..jacobians import _resolve, _target_motion, _target_pose
+from ..joints import integrate_configuration
+from ..kinematics import dof_axes, parent_transforms, world_transforms
+from ..model import Model
 
 __all__ = ["Contacts", "contacts", "contact_jacobian", "contact_drift",
            "constrain", "constrained_forward_dynamics",
@@ -163,7 +163,7 @@ def contacts(model: Model, targets, types=3, references="local_world_aligned", k
                          f"{offsets.shape}")
     offsets = jnp.broadcast_to(offsets, (nc, 3))
     if q is None:
-        from .joints import neutral_configuration
+        from ..joints import neutral_configuration
         q = neutral_configuration(model)
     Xw = world_transforms(model, parent_transforms(model, jnp.asarray(q, dtype)))
     poses = [spatial.compose(spatial.inverse_transform(_frame_placement(model, Xw, o, None)),

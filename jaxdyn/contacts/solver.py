@@ -1,0 +1,256 @@
+"""MuJoCo's constraint solve (``mj_fwdConstraint`` with ``mjSOL_NEWTON``): the accelerations
+that minimise
+
+    cost(a) = 1/2 (a - a_smooth)^T M (a - a_smooth) + s(J a - aref)
+
+over MuJoCo's velocity coordinates (``jaxdyn.contacts.constraint``), where ``s`` is the sum of
+the rows' convex penalties: quadratic ``1/2 D x^2`` for equalities, Huber for friction loss
+(linear beyond ``|x| = R frictionloss``), one-sided for limits and pyramidal or frictionless
+contacts (``x < 0`` only), and MuJoCo's elliptic-cone penalty (zero inside the dual cone,
+quadratic beyond its apex, ``1/2 Dm (N - mu T)^2`` between) for elliptic contacts. The cost
+is strictly convex, so its minimiser is unique: converged, this solve and MuJoCo's agree
+whatever path either takes.
+
+The method is MuJoCo's primal Newton (``mj_solPrimal``): the Hessian ``M + J^T D J`` (plus
+the cones' blocks) of the rows in their quadratic state, a Cholesky factor and a search along
+``-H^-1 grad``, with an exact line search (Newton steps on the slope, kept inside a bracket).
+It stops when the scaled improvement or gradient (``scale = 1 / (meaninertia max(1, nv))``)
+falls below ``tolerance``, after at most ``iterations`` steps; under ``jax.vmap`` every state
+runs until the last one has converged (``lax.while_loop``), each keeping its own result.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import linalg
+from .constraint import (
+    CONTACT_FRICTIONLESS,
+    CONTACT_PYRAMIDAL,
+    EQUALITY,
+    FRICTION_DOF,
+    LIMIT_JOINT,
+    Constraints,
+)
+
+MINVAL = 1e-15
+
+
+class Solution(NamedTuple):
+    """``qacc`` (nv,) in MuJoCo's velocity coordinates, ``force`` (nefc,) the rows' forces
+    (MuJoCo's ``efc_force``), ``iterations`` () Newton steps taken, ``gradient`` () the final
+    scaled gradient norm, ``cost`` () the final cost."""
+
+    qacc: jax.Array
+    force: jax.Array
+    iterations: jax.Array
+    gradient: jax.Array
+    cost: jax.Array
+
+
+def _kinds(c: Constraints):
+    """Static row masks: equality, friction loss, one-sided (limits, frictionless and
+    pyramidal contacts); elliptic rows are handled per cone."""
+    t = np.asarray(c.type, int)
+    return (t == EQUALITY, t == FRICTION_DOF,
+            (t == LIMIT_JOINT) | (t == CONTACT_FRICTIONLESS) | (t == CONTACT_PYRAMIDAL))
+
+
+def _cone_parts(c: Constraints, values):
+    """Per cone group: (rows (n, d) static, values of those rows (n, d), mu (n,), friction
+    (n, d - 1))."""
+    out = []
+    for dim, starts, slots in c.cones:
+        idx = np.asarray(starts)[:, None] + np.arange(dim)
+        out.append((idx, values[idx], c.mu[np.asarray(slots)],
+                    c.friction[np.asarray(slots)][:, :dim - 1]))
+    return out
+
+
+def constraint_state(c: Constraints, jar, hessian: bool = True):
+    """MuJoCo's ``mj_constraintUpdate`` at ``jar = J a - aref`` (nefc,): ``(force (nefc,),
+    cost (), quadratic (nefc,) the D of rows in their quadratic state (0 elsewhere), cones)``,
+    ``cones`` the elliptic middle-zone Hessian blocks per group ((n, d, d) each)."""
+    eq, fric, ineq = _kinds(c)
+    D, R, f = c.D, c.R, c.frictionloss
+    x2 = 0.5 * D * jar * jar
+    neg, pos = jar <= -R * f, jar >= R * f
+    f_force = jnp.where(neg, f, jnp.where(pos, -f, -D * jar))
+    f_cost = jnp.where(neg, -0.5 * R * f * f - f * jar,
+                       jnp.where(pos, -0.5 * R * f * f + f * jar, x2))
+    sat = jar >= 0
+    force = jnp.where(eq, -D * jar, jnp.where(fric, f_force, jnp.where(sat, 0.0, -D * jar)))
+    cost = jnp.sum(jnp.where(eq, x2, jnp.where(fric, f_cost, jnp.where(ineq & ~sat, x2, 0.0))))
+    quad = jnp.where(eq, D, jnp.where(fric, jnp.where(neg | pos, 0.0, D),
+                                      jnp.where(ineq & ~sat, D, 0.0)))
+    cones = []
+    for idx, jr, mu, fr in _cone_parts(c, jar):
+        Dr = D[idx]
+        s = jnp.concatenate([mu[:, None], fr], axis=1)  # (n, d): the cone's scaling
+        U = jr * s
+        N = U[:, 0]
+        T = jnp.sqrt(jnp.sum(U[:, 1:] ** 2, axis=1))
+        top = (N >= mu * T) | ((T <= 0) & (N >= 0))
+        bottom = ((mu * N + T) <= 0) | ((T <= 0) & (N < 0))
+        middle = ~top & ~bottom
+        Dm = Dr[:, 0] / (mu * mu * (1 + mu * mu))
+        NmT = N - mu * T
+        Ts = jnp.where(T > 0, T, 1.0)
+        f0 = -Dm * NmT * mu
+        fj = -f0[:, None] / Ts[:, None] * U[:, 1:] * fr
+        mid_force = jnp.concatenate([f0[:, None], fj], axis=1)
+        cone_force = jnp.where(middle[:, None], mid_force,
+                               jnp.where(bottom[:, None], -Dr * jr, 0.0))
+        force = force.at[idx].set(cone_force)
+        cost = cost + jnp.sum(jnp.where(bottom, jnp.sum(0.5 * Dr * jr * jr, 1),
+                                        jnp.where(middle, 0.5 * Dm * NmT * NmT, 0.0)))
+        quad = quad.at[idx].set(jnp.where(bottom[:, None], Dr, 0.0))
+        if hessian:
+            d = idx.shape[1]
+            Ut = U[:, 1:]
+            H = jnp.zeros((idx.shape[0], d, d), jar.dtype)
+            H = H.at[:, 0, 0].set(1.0)
+            H = H.at[:, 0, 1:].set(-(mu / Ts)[:, None] * Ut)
+            H = H.at[:, 1:, 0].set(-(mu / Ts)[:, None] * Ut)
+            block = ((mu * N / Ts ** 3)[:, None, None] * Ut[:, :, None] * Ut[:, None, :]
+                     + ((mu * mu - mu * N / Ts)[:, None, None] * jnp.eye(d - 1, dtype=jar.dtype)))
+            H = H.at[:, 1:, 1:].set(block)
+            H = H * (Dm[:, None, None] * s[:, :, None] * s[:, None, :])
+            cones.append(jnp.where(middle[:, None, None], H, 0.0))
+    return force, cost, quad, cones
+
+
+def _hessian(c: Constraints, M, quad, cones):
+    H = M + (c.J.T * quad) @ c.J
+    for (dim, starts, _), Hc in zip(c.cones, cones):
+        idx = np.asarray(starts)[:, None] + np.arange(dim)
+        Jc = c.J[idx]  # (n, d, nv)
+        H = H + jnp.einsum("nia,nij,njb->ab", Jc, Hc, Jc)
+    return H
+
+
+def _line_derivatives(c: Constraints, jar, Jv, alpha, gauss1, gauss2):
+    """(phi'(alpha), phi''(alpha)) of the cost along the search direction: ``jar``, ``Jv``
+    the rows' residuals and their rates, ``gauss1 = v^T M (a - a_smooth)``, ``gauss2 =
+    v^T M v``."""
+    eq, fric, ineq = _kinds(c)
+    D, R, f = c.D, c.R, c.frictionloss
+    x = jar + alpha * Jv
+    quadratic = eq | (fric & (-R * f < x) & (x < R * f)) | (ineq & (x < 0))
+    d1 = gauss1 + alpha * gauss2 + jnp.sum(jnp.where(quadratic, D * x * Jv, 0.0))
+    d1 = d1 + jnp.sum(jnp.where(fric & (x <= -R * f), -f * Jv,
+                                jnp.where(fric & (x >= R * f), f * Jv, 0.0)))
+    d2 = gauss2 + jnp.sum(jnp.where(quadratic, D * Jv * Jv, 0.0))
+    for (idx, jr, mu, fr), (_, jv, _, _) in zip(_cone_parts(c, jar), _cone_parts(c, Jv)):
+        Dr = D[idx]
+        s = jnp.concatenate([mu[:, None], fr], axis=1)
+        U, V = jr * s, jv * s
+        N = U[:, 0] + alpha * V[:, 0]
+        UU = jnp.sum(U[:, 1:] ** 2, 1)
+        UV = jnp.sum(U[:, 1:] * V[:, 1:], 1)
+        VV = jnp.sum(V[:, 1:] ** 2, 1)
+        Tsq = UU + alpha * (2 * UV + alpha * VV)
+        T = jnp.sqrt(jnp.maximum(Tsq, 0.0))
+        Ts = jnp.where(T > 0, T, 1.0)
+        top = (Tsq > 0) & (N >= mu * T) | (Tsq <= 0) & (N >= 0)
+        bottom = (Tsq > 0) & (mu * N + T <= 0) | (Tsq <= 0) & (N < 0)
+        middle = ~top & ~bottom
+        xr = jr + alpha * jv
+        q1 = jnp.sum(Dr * xr * jv, 1)
+        q2 = jnp.sum(Dr * jv * jv, 1)
+        Dm = Dr[:, 0] / (mu * mu * (1 + mu * mu))
+        N1 = V[:, 0]
+        T1 = (UV + alpha * VV) / Ts
+        T2 = VV / Ts - (UV + alpha * VV) * T1 / (Ts * Ts)
+        m1 = Dm * (N - mu * T) * (N1 - mu * T1)
+        m2 = Dm * ((N1 - mu * T1) ** 2 + (N - mu * T) * (-mu * T2))
+        d1 = d1 + jnp.sum(jnp.where(bottom, q1, jnp.where(middle, m1, 0.0)))
+        d2 = d2 + jnp.sum(jnp.where(bottom, q2, jnp.where(middle, m2, 0.0)))
+    return d1, jnp.maximum(d2, MINVAL)
+
+
+def _line_search(c, jar, Jv, gauss1, gauss2, gtol, iterations):
+    """The step ``alpha`` minimising the cost along the search direction: Newton steps on the
+    slope inside a bracket ``[lo, hi]`` of opposite slopes (bisection when a Newton step
+    leaves it), until ``|phi'| < gtol`` or ``iterations`` evaluations."""
+    dtype = jar.dtype
+    d0, dd0 = _line_derivatives(c, jar, Jv, jnp.zeros((), dtype), gauss1, gauss2)
+
+    def cond(s):
+        k, alpha, _, _, d, _ = s
+        return (k < iterations) & (jnp.abs(d) >= gtol)
+
+    def body(s):
+        k, alpha, lo, hi, d, dd = s
+        lo = jnp.where(d < 0, alpha, lo)
+        hi = jnp.where(d > 0, alpha, hi)
+        newton = alpha - d / dd
+        inside = (newton > lo) & (newton < hi)
+        alpha = jnp.where(inside, newton, jnp.where(jnp.isfinite(hi), 0.5 * (lo + hi),
+                                                    2 * lo + 1))
+        d, dd = _line_derivatives(c, jar, Jv, alpha, gauss1, gauss2)
+        return k + 1, alpha, lo, hi, d, dd
+
+    zero = jnp.zeros((), dtype)
+    start = (jnp.zeros((), jnp.int32), zero, zero, jnp.full((), jnp.inf, dtype), d0, dd0)
+    # the first Newton step from 0 (alpha = 1 for a search direction -H^-1 grad)
+    start = body(start)
+    return jax.lax.while_loop(cond, body, start)[1]
+
+
+def solve(c: Constraints, M, qacc_smooth, *, tolerance, ls_tolerance, meaninertia,
+          iterations: int = 100, ls_iterations: int = 50, qacc_start=None) -> Solution:
+    """MuJoCo's Newton solve (module notes) of the rows ``c`` for the inertia ``M`` (nv, nv)
+    and unconstrained accelerations ``qacc_smooth`` (nv,), both in MuJoCo's velocity
+    coordinates, from ``qacc_start`` (default ``qacc_smooth``)."""
+    dtype = M.dtype
+    nv = M.shape[0]
+    a_s = qacc_smooth
+    a0 = a_s if qacc_start is None else qacc_start
+    if c.count == 0:
+        zero = jnp.zeros((), dtype)
+        return Solution(a_s, jnp.zeros((0,), dtype), jnp.zeros((), jnp.int32), zero, zero)
+    scale = 1 / (jnp.asarray(meaninertia, dtype) * max(1, nv))
+    tol = jnp.asarray(tolerance, dtype)
+    ls_tol = jnp.asarray(ls_tolerance, dtype)
+
+    def evaluate(a):
+        jar = c.J @ a - c.aref
+        force, s, quad, cones = constraint_state(c, jar)
+        Ma = M @ (a - a_s)
+        grad = Ma - c.J.T @ force
+        cost = 0.5 * jnp.dot(a - a_s, Ma) + s
+        return jar, force, quad, cones, grad, cost
+
+    def cond(state):
+        k, _, _, _, _, done = state
+        return (k < iterations) & ~done
+
+    def body(state):
+        k, a, cost, _, _, _ = state
+        jar, _, quad, cones, grad, _ = evaluate(a)
+        H = _hessian(c, M, quad, cones)
+        search = -linalg.cho_solve(linalg.cholesky(H), grad)
+        snorm = jnp.sqrt(jnp.dot(search, search))
+        Mv = M @ search
+        gtol = tol * ls_tol * snorm / scale
+        alpha = _line_search(c, jar, c.J @ search, jnp.dot(search, M @ (a - a_s)),
+                             jnp.dot(search, Mv), gtol, ls_iterations)
+        alpha = jnp.where(snorm < MINVAL, 0.0, alpha)
+        a_new = a + alpha * search
+        _, _, _, _, grad_new, cost_new = evaluate(a_new)
+        improvement = scale * (cost - cost_new)
+        gradient = scale * jnp.sqrt(jnp.dot(grad_new, grad_new))
+        done = (improvement < tol) | (gradient < tol) | (alpha == 0)
+        return k + 1, a_new, cost_new, gradient, improvement, done
+
+    _, _, _, _, grad, cost = evaluate(a0)
+    gradient = scale * jnp.sqrt(jnp.dot(grad, grad))
+    start = (jnp.zeros((), jnp.int32), a0, cost, gradient, jnp.zeros((), dtype), gradient < tol)
+    k, a, cost, gradient, _, _ = jax.lax.while_loop(cond, body, start)
+    force = constraint_state(c, c.J @ a - c.aref, hessian=False)[0]
+    return Solution(a, force, k, gradient, cost)
