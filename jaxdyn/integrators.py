@@ -48,8 +48,8 @@ import jax.numpy as jnp
 from . import compute, linalg
 from .checks import check_state, check_vector
 from .contacts import Contacts, constrain, constrained_forward_dynamics, impulse_dynamics
-from .forward import forward_in_world
 from .dynamics import forward_dynamics, inverse_dynamics, mass_matrix
+from .forward import forward_in_world
 from .joint_types import joint_type
 from .joints import (
     body_acceleration,

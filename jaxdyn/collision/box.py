@@ -1,11 +1,16 @@
 """Pair functions of MuJoCo's ``engine_collision_box.c`` for capsule-box and box-box, written
 for one pair of geoms (the driver ``vmap``s them), with the conventions of ``primitives.py``.
 
+They follow MuJoCo 4.2 (the one tested against): ``mjc_BoxBox`` is the separating-axis and
+face-clipping collider (MuJoCo >= 3.12); ``mjc_CapsuleBox`` is the classic witness search of
+``mjraw_CapsuleBox`` preceded by MuJoCo 4.x's move of a capsule whose segment enters the box out
+of it (as MuJoCo Warp's ``capsule_box_shift``; the C source of August 2026 lacks it).
+
 Both are branch-free ports: every branch of the C code is computed and the taken one selected
-with ``jnp.where``, loops that keep "the first best" are unrolled in MuJoCo's order, and "emit
-while the buffer has room" is ``compact``. Sums of products are written out term by term in
-the C order (``_dot3``, ``_mat_vec``, ``_mat_t_vec``) so that ties between candidates (faces of
-aligned boxes, symmetric capsule poses) are broken as MuJoCo breaks them.
+with ``jnp.where``, loops that keep "the first best" run in MuJoCo's order, and "emit while the
+buffer has room" is ``compact``. Sums of products are written out term by term in the C order
+(``_dot3``, ``_mat_vec``, ``_mat_t_vec``) so that ties between candidates (faces of aligned
+boxes, symmetric capsule poses) are broken as MuJoCo breaks them.
 """
 
 from __future__ import annotations
@@ -13,7 +18,18 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .primitives import MINVAL, Found, Shape, compact, concat, found, normalize, select, sphere_box
+from .primitives import (
+    MINVAL,
+    Found,
+    Shape,
+    compact,
+    concat,
+    found,
+    norm,
+    normalize,
+    select,
+    sphere_box,
+)
 
 #: MuJoCo's ``mjMAXVAL``.
 MAXVAL = 1e10
@@ -36,7 +52,7 @@ def _mat_t_vec(m, v):
 
 def _normalize3(v):
     """``mju_normalize3`` as MuJoCo computes it (times ``1/|v|``, not divided by it)."""
-    _, n = normalize(v)
+    n = norm(v)
     small = n < MINVAL
     x_axis = jnp.zeros(3, v.dtype).at[0].set(1.0)
     return jnp.where(small, x_axis, v * (1 / jnp.where(small, 1.0, n)))
@@ -65,11 +81,15 @@ def _min_ratio(current, num, den):
     return jnp.where(ok & (e < current), e, current)
 
 
-def _capsule_edge(j, i, pos, halfaxis, size, hl):
-    """Nearest points of the capsule segment and box edge ``j`` through corner ``i`` (bit
-    ``j`` clear): ``(ok, squared distance, segment parameter x2, edge parameter x1, clamp code
-    3 * s1 + s2)``, where ``s`` is 0 / 1 / 2 for the lower end / inside / upper end."""
-    signs = jnp.array([1.0 if i & (1 << k) else -1.0 for k in range(3)], size.dtype)
+#: The capsule-box edge candidates in MuJoCo's order: (axis j, corner i with bit j clear).
+_CAPSULE_EDGES = [(j, i) for j in range(3) for i in range(8) if not i & (1 << j)]
+
+
+def _capsule_edge(j, signs, pos, halfaxis, size, hl):
+    """Nearest points of the capsule segment and the box edge along axis ``j`` through the
+    corner ``signs * size``: ``(ok, squared distance, segment parameter x2, edge parameter
+    x1, clamp code 3 * s1 + s2)``, where ``s`` is 0 / 1 / 2 for the lower end / inside / upper
+    end. (``vmap``-ed over the 12 edges.)"""
     corner = (signs * size).at[j].set(0.0)
     dif = corner - pos
     ma = size[j] * size[j]
@@ -173,19 +193,21 @@ def capsule_box(capsule: Shape, box: Shape, margin) -> Found:
         cltype = jnp.where(take, -2 + i, cltype)
         clface = jnp.where(take, face, clface)
 
-    # the edges, in MuJoCo's order: axis j, then the corners with bit j clear
-    for j in range(3):
-        for i in range(8):
-            if i & (1 << j):
-                continue
-            ok, dist, x2, x1, c1 = _capsule_edge(j, i, pos, halfaxis, size, hl)
-            take = ok & (dist < bestdist - MINVAL)
-            bestdist = jnp.where(take, dist, bestdist)
-            bestsegmentpos = jnp.where(take, x2, bestsegmentpos)
-            bestboxpos = jnp.where(take, x1, bestboxpos)
-            clcorner = jnp.where(take, i + (1 << j) * (c1 // 6), clcorner)
-            cledge = jnp.where(take, j, cledge)
-            cltype = jnp.where(take, c1, cltype)
+    # the 12 edges, computed together, then kept in MuJoCo's order (the first of equals)
+    js = jnp.array([j for j, _ in _CAPSULE_EDGES], jnp.int32)
+    signs = jnp.array([[1.0 if i & (1 << k) else -1.0 for k in range(3)]
+                       for _, i in _CAPSULE_EDGES], dtype)
+    edges = jax.vmap(_capsule_edge, (0, 0, None, None, None, None))(js, signs, pos, halfaxis,
+                                                                    size, hl)
+    for e, (j, i) in enumerate(_CAPSULE_EDGES):
+        ok, dist, x2, x1, c1 = (x[e] for x in edges)
+        take = ok & (dist < bestdist - MINVAL)
+        bestdist = jnp.where(take, dist, bestdist)
+        bestsegmentpos = jnp.where(take, x2, bestsegmentpos)
+        bestboxpos = jnp.where(take, x1, bestboxpos)
+        clcorner = jnp.where(take, i + (1 << j) * (c1 // 6), clcorner)
+        cledge = jnp.where(take, j, cledge)
+        cltype = jnp.where(take, c1, cltype)
 
     bsp = bestsegmentpos
     ha_abs = jnp.abs(halfaxis)

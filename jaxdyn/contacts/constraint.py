@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import spatial, tree
-from ..joint_types import BALL, PRISMATIC, REVOLUTE, joint_type
+from ..joint_types import BALL, joint_type
 from ..joints import free_joints
 from ..kinematics import dof_axes
 
@@ -195,37 +195,44 @@ def _limit_rows(model, world, q, rows, dtype):
     """Joint limits (``mj_instantiateLimit``): per limited 1-dof joint a lower and an upper
     row, per limited ball joint one row along its rotation axis."""
     nv = model.nv
-    bodies = [b for b in range(model.nbodies) if world.limited[b]]
-    for b in bodies:
-        jt = model.joint_types[b]
-        dof = model.v_offsets[b]
-        margin = jnp.asarray(world.limit_margin, dtype)[b]
-        solref = jnp.asarray(world.limit_solref, dtype)[b]
-        solimp = jnp.asarray(world.limit_solimp, dtype)[b]
-        diag = jnp.asarray(world.dof_invweight, dtype)[dof]
-        if jt in (REVOLUTE, PRISMATIC) or joint_type(jt).nv == 1:
-            value = q[model.q_offsets[b]]
-            lo = jnp.asarray(model.q_lower, dtype)[b]
-            hi = jnp.asarray(model.q_upper, dtype)[b]
-            dist = jnp.stack([value - lo, hi - value])
-            J = jnp.zeros((2, nv), dtype).at[0, dof].set(1.0).at[1, dof].set(-1.0)
-            n = 2
-        elif jt == BALL:
-            quat = q[model.q_slice(b)]
-            rotvec = spatial.quat_log(quat / jnp.linalg.norm(quat))
-            axis, angle = _unit(rotvec)
-            dist = (jnp.asarray(world.ball_range, dtype)[b] - angle)[None]
-            J = jnp.zeros((1, nv), dtype).at[0, dof:dof + 3].set(-axis)
-            n = 1
-        else:
-            raise ValueError(f"joint {model.joint_names[b]!r}: a {jt} joint cannot be limited")
+    limited = [b for b in range(model.nbodies) if world.limited[b]]
+    single = [b for b in limited if joint_type(model.joint_types[b]).nv == 1]
+    balls = [b for b in limited if model.joint_types[b] == BALL]
+    other = [b for b in limited if b not in single and b not in balls]
+    if other:
+        raise ValueError(f"joint {model.joint_names[other[0]]!r}: a "
+                         f"{model.joint_types[other[0]]} joint cannot be limited")
+    margin_all = jnp.asarray(world.limit_margin, dtype)
+    solref_all = jnp.asarray(world.limit_solref, dtype)
+    solimp_all = jnp.asarray(world.limit_solimp, dtype)
+    invweight = jnp.asarray(world.dof_invweight, dtype)
+    if single:
+        b = np.asarray(single)
+        dofs = np.asarray([model.v_offsets[i] for i in single])
+        value = q[np.asarray([model.q_offsets[i] for i in single])]
+        lo, hi = jnp.asarray(model.q_lower, dtype)[b], jnp.asarray(model.q_upper, dtype)[b]
+        n = 2 * len(single)
+        dist = jnp.stack([value - lo, hi - value], 1).reshape(n)  # lower, upper per joint
+        margin = jnp.repeat(margin_all[b], 2)
         active = dist < margin
-        rows.add([LIMIT_JOINT] * n, [b] * n, J=jnp.where(active[:, None], J, 0.0), pos=dist,
-                 margin=jnp.broadcast_to(margin, (n,)), frictionloss=jnp.zeros(n, dtype),
-                 active=active, diag=jnp.broadcast_to(diag, (n,)),
-                 solref=jnp.broadcast_to(solref, (n, 2)),
-                 solimp=jnp.broadcast_to(solimp, (n, 5)), friction_row=[False] * n,
-                 imp_row=np.arange(n) + len(rows.type))
+        sign = np.tile([1.0, -1.0], len(single))
+        J = jnp.zeros((n, nv), dtype).at[np.arange(n), np.repeat(dofs, 2)].set(sign)
+        rows.add([LIMIT_JOINT] * n, np.repeat(b, 2).tolist(), friction_row=[False] * n,
+                 imp_row=np.arange(n) + len(rows.type), J=jnp.where(active[:, None], J, 0.0),
+                 pos=dist, margin=margin, frictionloss=jnp.zeros(n, dtype), active=active,
+                 diag=jnp.repeat(invweight[dofs], 2), solref=jnp.repeat(solref_all[b], 2, 0),
+                 solimp=jnp.repeat(solimp_all[b], 2, 0))
+    for b in balls:
+        dof = model.v_offsets[b]
+        quat = q[model.q_slice(b)]
+        axis, angle = _unit(spatial.quat_log(quat / jnp.linalg.norm(quat)))
+        dist = (jnp.asarray(world.ball_range, dtype)[b] - angle)[None]
+        active = dist < margin_all[b]
+        J = jnp.zeros((1, nv), dtype).at[0, dof:dof + 3].set(-axis)
+        rows.add([LIMIT_JOINT], [b], friction_row=[False], imp_row=[len(rows.type)],
+                 J=jnp.where(active[:, None], J, 0.0), pos=dist, margin=margin_all[b][None],
+                 frictionloss=jnp.zeros(1, dtype), active=active, diag=invweight[dof][None],
+                 solref=solref_all[b][None], solimp=solimp_all[b][None])
 
 
 def _unit(v):
@@ -257,58 +264,58 @@ def _friction_rows(model, world, rows, dtype):
 def _contact_rows(model, world, contact, axes, rows, dtype):
     """Contacts (``mj_instantiateContact``, ``mj_diagApprox``): per slot its rows in the
     contact frame, pyramid edges ``normal +- friction_k tangent_k`` or the elliptic cone's
-    ``condim`` rows. Returns the per-slot layout (first row, row count) for the friction
-    adjustments."""
-    nc = contact.count
-    if nc == 0:
+    ``condim`` rows; slots of one condim as one block. Returns the blocks' layout
+    ``(kind, dim, slots, first row, rows per slot)`` for the friction adjustments."""
+    if contact.count == 0:
         return []
     pyramidal = world.options.cone == "pyramidal"
     bodies1 = [world.geoms.bodies[g] for g in contact.geom1]
     bodies2 = [world.geoms.bodies[g] for g in contact.geom2]
     Jp1, Jr1 = point_jacobians(model, axes, bodies1, contact.pos)
     Jp2, Jr2 = point_jacobians(model, axes, bodies2, contact.pos)
-    Jp, Jr = Jp2 - Jp1, Jr2 - Jr1  # (nc, 3, nv): geom 2 relative to geom 1
-    lin = contact.frame @ Jp  # rows: normal, tangent 1, tangent 2
-    rot = contact.frame @ Jr  # spin, roll 1, roll 2
+    # (ncon, 6, nv): normal, tangent 1, tangent 2, spin, roll 1, roll 2 (geom 2 relative to 1)
+    full = jnp.concatenate([contact.frame @ (Jp2 - Jp1), contact.frame @ (Jr2 - Jr1)], axis=1)
     inv = jnp.asarray(world.geom_invweight, dtype)
     g1, g2 = np.asarray(contact.geom1), np.asarray(contact.geom2)
     tran = inv[g1, 0] + inv[g2, 0]
     rotw = inv[g1, 1] + inv[g2, 1]
     layout = []
-    for k in range(nc):
-        dim = contact.dim[k]
-        act = contact.active[k]
-        first = len(rows.type)
+    for dim in sorted(set(contact.dim)):
+        slots = np.flatnonzero(np.asarray(contact.dim) == dim)
+        n = len(slots)
+        F, act = full[slots], contact.active[slots]
+        dist, incl = contact.dist[slots], contact.includemargin[slots]
+        tr, rw = tran[slots], rotw[slots]
         if dim == 1:
-            J, n, kind = lin[k, :1], 1, CONTACT_FRICTIONLESS
-            pos = contact.dist[k][None]
-            margin = contact.includemargin[k][None]
-            diag = tran[k][None]
+            kind, r = CONTACT_FRICTIONLESS, 1
+            J, pos, margin, diag = F[:, :1], dist[:, None], incl[:, None], tr[:, None]
             friction_row = [False]
         elif pyramidal:
-            full = jnp.concatenate([lin[k], rot[k]])[:dim]
-            mu = contact.friction[k, :dim - 1]
-            edges = full[1:] * mu[:, None]
-            J = jnp.stack([full[0] + edges, full[0] - edges], 1).reshape(2 * (dim - 1), -1)
-            n, kind = 2 * (dim - 1), CONTACT_PYRAMIDAL
-            pos = jnp.broadcast_to(contact.dist[k], (n,))
-            margin = jnp.broadcast_to(contact.includemargin[k], (n,))
-            wj = jnp.where(jnp.arange(dim - 1) < 2, tran[k], rotw[k])
-            diag = jnp.repeat(tran[k] + mu * mu * wj, 2)
-            friction_row = [False] * n
+            kind, r = CONTACT_PYRAMIDAL, 2 * (dim - 1)
+            mu = contact.friction[slots, :dim - 1]
+            edges = F[:, 1:dim] * mu[:, :, None]
+            J = jnp.stack([F[:, :1] + edges, F[:, :1] - edges], 2).reshape(n, r, -1)
+            pos = jnp.broadcast_to(dist[:, None], (n, r))
+            margin = jnp.broadcast_to(incl[:, None], (n, r))
+            w = jnp.where(jnp.arange(dim - 1) < 2, tr[:, None], rw[:, None])
+            diag = jnp.repeat(tr[:, None] + mu * mu * w, 2, axis=1)
+            friction_row = [False] * r
         else:
-            J = jnp.concatenate([lin[k], rot[k]])[:dim]
-            n, kind = dim, CONTACT_ELLIPTIC
-            pos = jnp.zeros(n, dtype).at[0].set(contact.dist[k])
-            margin = jnp.zeros(n, dtype).at[0].set(contact.includemargin[k])
-            diag = jnp.where(jnp.arange(dim) < 3, tran[k], rotw[k])
-            friction_row = [j > 0 for j in range(n)]
-        layout.append((first, n, kind))
-        rows.add([kind] * n, [k] * n, J=jnp.where(act, J, 0.0), pos=pos, margin=margin,
-                 frictionloss=jnp.zeros(n, dtype), active=jnp.broadcast_to(act, (n,)),
-                 diag=diag, solref=jnp.broadcast_to(contact.solref[k], (n, 2)),
-                 solimp=jnp.broadcast_to(contact.solimp[k], (n, 5)), friction_row=friction_row,
-                 imp_row=[first] * n)
+            kind, r = CONTACT_ELLIPTIC, dim
+            J = F[:, :dim]
+            pos = jnp.zeros((n, r), dtype).at[:, 0].set(dist)
+            margin = jnp.zeros((n, r), dtype).at[:, 0].set(incl)
+            diag = jnp.where(jnp.arange(dim) < 3, tr[:, None], rw[:, None])
+            friction_row = [j > 0 for j in range(r)]
+        first = len(rows.type)
+        layout.append((kind, dim, slots, first, r))
+        rows.add([kind] * (n * r), np.repeat(slots, r).tolist(), friction_row=friction_row * n,
+                 imp_row=np.repeat(first + r * np.arange(n), r),
+                 J=jnp.where(act[:, None, None], J, 0.0).reshape(n * r, -1),
+                 pos=pos.reshape(-1), margin=margin.reshape(-1),
+                 frictionloss=jnp.zeros(n * r, dtype), active=jnp.repeat(act, r),
+                 diag=diag.reshape(-1), solref=jnp.repeat(contact.solref[slots], r, 0),
+                 solimp=jnp.repeat(contact.solimp[slots], r, 0))
     return layout
 
 
@@ -361,27 +368,28 @@ def make_constraint(model, world, q, u, contact, dt) -> Constraints:
     mu = jnp.zeros(ncon, dtype)
     friction = contact.friction if ncon else jnp.zeros((0, 5), dtype)
     impratio = jnp.asarray(opts.impratio, dtype)
-    cones = {}
-    for k, (start, n, kind) in enumerate(layout):
+    cones = []
+    for kind, dim, slots, first, r in layout:
         if kind == CONTACT_FRICTIONLESS:
             continue
-        dim = contact.dim[k]
-        r0 = R[start]
+        starts = first + r * np.arange(len(slots))
+        r0 = R[starts]
         r1 = r0 / jnp.maximum(MINVAL, impratio)
-        mu = mu.at[k].set(friction[k, 0] * jnp.sqrt(r1 / r0))
+        f = friction[slots]
+        mu_k = f[:, 0] * jnp.sqrt(r1 / r0)
+        mu = mu.at[slots].set(mu_k)
         if kind == CONTACT_ELLIPTIC:
-            f = friction[k]
-            rest = r1 * f[0] * f[0] / (f[1:dim - 1] * f[1:dim - 1])
-            R = R.at[start + 1].set(r1).at[start + 2:start + dim].set(rest)
-            cones.setdefault(dim, ([], []))
-            cones[dim][0].append(start)
-            cones[dim][1].append(k)
-        else:
-            R = R.at[start:start + n].set(2 * mu[k] * mu[k] * r0)
+            # R_j mu_j^2 = R_1 mu_1^2 for the further friction directions
+            rest = r1[:, None] * (f[:, :1] ** 2) / (f[:, 1:dim - 1] ** 2)
+            R = R.at[starts + 1].set(r1)
+            if dim > 2:
+                R = R.at[starts[:, None] + np.arange(2, dim)].set(rest)
+            cones.append((dim, tuple(int(x) for x in starts), tuple(int(x) for x in slots)))
+        else:  # one R for all pyramid edges: the elliptic model's friction impedance
+            R = R.at[starts[:, None] + np.arange(r)].set((2 * mu_k * mu_k * r0)[:, None])
     D = jnp.where(active, 1 / R, 0.0)
     vel = J @ u
     aref = -B * vel - K * imp * (pos - margin)
-    return Constraints(tuple(rows.type), tuple(rows.id),
-                       tuple((d, tuple(s), tuple(c)) for d, (s, c) in sorted(cones.items())),
-                       J, pos, margin, cat["frictionloss"], vel, jnp.where(active, aref, 0.0),
+    return Constraints(tuple(rows.type), tuple(int(i) for i in rows.id), tuple(cones), J, pos,
+                       margin, cat["frictionloss"], vel, jnp.where(active, aref, 0.0),
                        R, D, active, mu, friction)

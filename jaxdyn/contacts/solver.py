@@ -14,9 +14,11 @@ whatever path either takes.
 The method is MuJoCo's primal Newton (``mj_solPrimal``): the Hessian ``M + J^T D J`` (plus
 the cones' blocks) of the rows in their quadratic state, a Cholesky factor and a search along
 ``-H^-1 grad``, with an exact line search (Newton steps on the slope, kept inside a bracket).
-It stops when the scaled improvement or gradient (``scale = 1 / (meaninertia max(1, nv))``)
-falls below ``tolerance``, after at most ``iterations`` steps; under ``jax.vmap`` every state
-runs until the last one has converged (``lax.while_loop``), each keeping its own result.
+It stops when the scaled improvement, gradient or Newton decrement ``1/2 grad^T H^-1 grad``
+(``scale = 1 / (meaninertia max(1, nv))``) falls below ``tolerance``, after at most
+``iterations`` steps (``tolerance = 0``: until a step no longer lowers the cost); under
+``jax.vmap`` every state runs until the last one has converged (``lax.while_loop``), each
+keeping its own result.
 """
 
 from __future__ import annotations
@@ -231,22 +233,26 @@ def solve(c: Constraints, M, qacc_smooth, *, tolerance, ls_tolerance, meaninerti
         return (k < iterations) & ~done
 
     def body(state):
-        k, a, cost, _, _, _ = state
+        k, a, cost, gradient, _, _ = state
         jar, _, quad, cones, grad, _ = evaluate(a)
         H = _hessian(c, M, quad, cones)
         search = -linalg.cho_solve(linalg.cholesky(H), grad)
+        # MuJoCo's Newton decrement 1/2 grad^T H^-1 grad: converged without a step (at the
+        # start only together with the gradient criterion)
+        decrement = jnp.maximum(0.0, -0.5 * scale * jnp.dot(grad, search))
+        converged = (decrement < tol) & ((k > 0) | (gradient < tol))
         snorm = jnp.sqrt(jnp.dot(search, search))
         Mv = M @ search
         gtol = tol * ls_tol * snorm / scale
         alpha = _line_search(c, jar, c.J @ search, jnp.dot(search, M @ (a - a_s)),
                              jnp.dot(search, Mv), gtol, ls_iterations)
-        alpha = jnp.where(snorm < MINVAL, 0.0, alpha)
+        alpha = jnp.where((snorm < MINVAL) | converged, 0.0, alpha)
         a_new = a + alpha * search
         _, _, _, _, grad_new, cost_new = evaluate(a_new)
         improvement = scale * (cost - cost_new)
         gradient = scale * jnp.sqrt(jnp.dot(grad_new, grad_new))
-        done = (improvement < tol) | (gradient < tol) | (alpha == 0)
-        return k + 1, a_new, cost_new, gradient, improvement, done
+        done = ((improvement > 0) & (improvement < tol)) | (gradient < tol) | (alpha == 0)
+        return k + jnp.where(converged, 0, 1), a_new, cost_new, gradient, improvement, done
 
     _, _, _, _, grad, cost = evaluate(a0)
     gradient = scale * jnp.sqrt(jnp.dot(grad, grad))
