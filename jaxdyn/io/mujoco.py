@@ -67,7 +67,10 @@ makes its ``connect`` and ``weld`` constraints loop-closure contacts), tendons, 
 springs (``stiffness``), friction loss, gravity compensation, fluid forces
 (``opt.density``/``opt.viscosity``, per-geom fluid shapes), mocap bodies (treated as fixed
 at their model pose).
-Contacts, actuators and sensors are ignored silently. ``mjDSBL_GRAVITY`` gives zero gravity.
+Collision geoms, joint-limit constraints and the contact options are a scene's world, not its
+tree: ``from_mujoco`` warns that they are not in the ``Model`` (naming them), and
+``jaxdyn.load_scene`` reads them into a ``World``. Actuators and sensors are ignored (pass
+actuator forces as ``tau``). ``mjDSBL_GRAVITY`` gives zero gravity.
 
 ``mujoco`` is imported only when ``from_mujoco``/``load_mjcf`` run; ``to_mjcf`` needs nothing.
 """
@@ -555,6 +558,30 @@ def _check_unsupported(m, where: str) -> None:
     if dropped:
         warnings.warn(f"from_mujoco{where}: not rigid-body tree dynamics, dropped: "
                       + "; ".join(dropped), UserWarning, stacklevel=3)
+    world = _world_parts(m)
+    if world:
+        warnings.warn(f"from_mujoco{where}: the Model is the rigid-body tree; not in it: "
+                      + "; ".join(world) + " (jaxdyn.load_scene keeps them)", UserWarning,
+                      stacklevel=3)
+
+
+def _world_parts(m) -> list[str]:
+    """What of a MuJoCo model is world, not tree: collision geoms, joint-limit constraints,
+    contact and solver options (``jaxdyn.load_scene`` reads them into a ``World``)."""
+    import mujoco
+
+    parts = []
+    colliding = [g for g in range(m.ngeom) if m.geom_contype[g] or m.geom_conaffinity[g]]
+    if colliding:
+        names = [_name(m, mujoco.mjtObj.mjOBJ_GEOM, g, f"geom{g}") for g in colliding]
+        parts.append(f"{len(colliding)} collision geom(s) ({', '.join(map(repr, names[:6]))}"
+                     + (", ..." if len(names) > 6 else "") + ")")
+    limited = [_name(m, mujoco.mjtObj.mjOBJ_JOINT, j, f"joint{j}") for j in range(m.njnt)
+               if m.jnt_limited[j]]
+    if limited:
+        parts.append(f"the limit constraints of {len(limited)} joint(s) (their ranges are the "
+                     "Model's q_lower/q_upper)")
+    return parts
 
 
 __all__ = ["MIN_INERTIA", "from_mujoco", "load_mjcf", "to_mjcf"]
