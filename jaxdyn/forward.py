@@ -23,7 +23,7 @@ import jax.numpy as jnp
 from . import compute
 from .checks import check_state
 from .collision.driver import Contact, collide
-from .contacts.constraint import Constraints, make_constraint
+from .contacts.constraint import Constraints, contact_forces, make_constraint
 from .contacts.solver import solve
 from .dynamics import forward_dynamics, mass_matrix
 from .joint_types import joint_type
@@ -56,6 +56,13 @@ class WorldForward(NamedTuple):
     qfrc_constraint: jax.Array
     iterations: jax.Array
     gradient: jax.Array
+
+    def contact_forces(self):
+        """(ncon, 6) each contact slot's force and torque in its frame (normal, two tangents,
+        spin, two rolls; MuJoCo's ``mj_contactForce``), zero for inactive slots."""
+        if self.contact is None:
+            return jnp.zeros((0, 6), self.qdd.dtype)
+        return contact_forces(self.constraints, self.force, self.contact)
 
 
 def passive_forces(model: Model, world: World, q, qd):

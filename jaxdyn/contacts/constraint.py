@@ -393,3 +393,29 @@ def make_constraint(model, world, q, u, contact, dt) -> Constraints:
     return Constraints(tuple(rows.type), tuple(int(i) for i in rows.id), tuple(cones), J, pos,
                        margin, cat["frictionloss"], vel, jnp.where(active, aref, 0.0),
                        R, D, active, mu, friction)
+
+
+def contact_forces(c: Constraints, force, contact) -> jax.Array:
+    """MuJoCo's ``mj_contactForce`` for every contact slot: (ncon, 6) the force and torque of
+    geom 1 on geom 2 in each contact's frame, ``(normal, tangent 1, tangent 2, spin, roll 1,
+    roll 2)`` (zero past the slot's condim and for inactive slots), from the rows' forces
+    ``force`` (nefc,): a pyramid's normal force is the sum of its edges' forces and its
+    friction ``mu_k (f_k+ - f_k-)``; an elliptic cone's rows are the components."""
+    ncon = contact.count
+    out = jnp.zeros((ncon, 6), force.dtype)
+    types, ids = np.asarray(c.type), np.asarray(c.id)
+    for dim in sorted(set(contact.dim)):
+        slots = np.flatnonzero(np.asarray(contact.dim) == dim)
+        for kind in (CONTACT_FRICTIONLESS, CONTACT_PYRAMIDAL, CONTACT_ELLIPTIC):
+            rows = np.flatnonzero((types == kind) & np.isin(ids, slots))
+            if not rows.size:
+                continue
+            k = ids[rows].reshape(len(slots), -1)[:, 0]
+            f = force[rows].reshape(len(slots), -1)
+            if kind == CONTACT_PYRAMIDAL:
+                edges = f.reshape(len(slots), dim - 1, 2)
+                normal = jnp.sum(f, axis=1)
+                tangent = contact.friction[k, :dim - 1] * (edges[..., 0] - edges[..., 1])
+                f = jnp.concatenate([normal[:, None], tangent], axis=1)
+            out = out.at[k, :f.shape[1]].set(f)
+    return out

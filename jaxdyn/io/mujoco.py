@@ -166,13 +166,18 @@ def _principal_inertia(I, who: str):
     return w, matrix_to_quat(V)
 
 
-def to_mjcf(model: Model, *, name: str = "jaxdyn", min_inertia: float | None = MIN_INERTIA,
-            sites: bool = True) -> str:
+def to_mjcf(model: Model, *, world=None, name: str = "jaxdyn",
+            min_inertia: float | None = MIN_INERTIA, sites: bool = True) -> str:
     """MJCF text of ``model``: the same tree, inertias, joints, armature, damping, limits and
-    gravity, so that MuJoCo and MJX compute the same dynamics (see the module notes).
+    gravity, so that MuJoCo and MJX compute the same dynamics (see the module notes), and
+    with a ``world`` its contacts and constraints too (``_world_elements``).
 
     Args:
         model: a concrete (not traced) ``Model``; its numbers are written in float64.
+        world: a ``jaxdyn.World`` of ``model`` (``jaxdyn.load_scene``): its geoms (in their
+            bodies, meshes as ``<asset>`` vertex lists), options, joint limits, friction loss,
+            springs and pairs are written too. Without it no geom is written and the joint
+            ranges of the model are MuJoCo limits.
         name: the ``<mujoco model=...>`` name.
         min_inertia: lower bound for masses and principal inertias that MuJoCo needs for
             moving bodies (written as ``<compiler boundmass boundinertia>`` only if some body
@@ -182,23 +187,28 @@ def to_mjcf(model: Model, *, name: str = "jaxdyn", min_inertia: float | None = M
         The XML document as a string; load it with ``mujoco.MjModel.from_xml_string``.
     Raises:
         ModelError: a body's inertia cannot be written for MuJoCo, or a multi-dof joint has
-            different armature/damping on its dofs (MJCF has one value per joint).
+            different armature/damping (or friction loss) on its dofs (MJCF has one value
+            per joint), or the world holds what MJCF cannot say (``_world_elements``).
     """
     nums = _float64_numbers(model)
+    if world is not None:
+        from ..world import check_world
+
+        check_world(model, world)
     root = ET.Element("mujoco", model=name)
     compiler = ET.SubElement(root, "compiler", angle="radian", inertiafromgeom="false",
                              autolimits="true")
-    ET.SubElement(root, "option", gravity=_vec(nums["gravity"]))
-    world = ET.SubElement(root, "worldbody")
+    option = ET.SubElement(root, "option", gravity=_vec(nums["gravity"]))
+    worldbody = ET.SubElement(root, "worldbody")
     elements: list[ET.Element] = []
     bounded: list[str] = []
 
     for i in range(model.nbodies):
         who = f"body {model.body_names[i]!r} (joint {model.joint_names[i]!r})"
-        parent = world if model.parents[i] < 0 else elements[model.parents[i]]
+        parent = worldbody if model.parents[i] < 0 else elements[model.parents[i]]
         body = _body_element(parent, model, nums, i, who)
         elements.append(body)
-        _joint_element(body, model, nums, i, who)
+        _joint_element(body, model, nums, i, who, world)
         if _inertial_element(body, nums, i, who, min_inertia):
             bounded.append(model.body_names[i])
 
@@ -210,7 +220,9 @@ def to_mjcf(model: Model, *, name: str = "jaxdyn", min_inertia: float | None = M
             f"mjMINVAL; boundmass/boundinertia raise those of {', '.join(bounded)} "
             f"(and only those) to {min_inertia!r} "))
     if sites:
-        _site_elements(model, world, elements)
+        _site_elements(model, worldbody, elements)
+    if world is not None:
+        _world_elements(root, option, worldbody, elements, model, world)
 
     ET.indent(root)
     return ET.tostring(root, encoding="unicode") + "\n"
@@ -238,9 +250,11 @@ def _body_element(parent: ET.Element, model: Model, nums: dict, i: int, who: str
     return ET.SubElement(parent, "body", attrs)
 
 
-def _joint_element(body: ET.Element, model: Model, nums: dict, i: int, who: str) -> None:
+def _joint_element(body: ET.Element, model: Model, nums: dict, i: int, who: str,
+                   world=None) -> None:
     """Body ``i``'s joint in ``body``: ``<joint>`` with its type, axis, limits, armature and
-    damping, or ``<freejoint>`` for a free joint with neither armature nor damping."""
+    damping (and with a ``world`` its limits, friction loss and spring:
+    ``_world_joint_attributes``), or ``<freejoint>`` for a free joint with nothing else."""
     jname, jt = model.joint_names[i], model.joint_types[i]
     sv = model.v_slice(i)
     arm, damp = nums["armature"][sv], nums["damping"][sv]
@@ -263,10 +277,63 @@ def _joint_element(body: ET.Element, model: Model, nums: dict, i: int, who: str)
         jattrs["armature"] = _num(arm[0])
     if damp[0] != 0:
         jattrs["damping"] = _num(damp[0])
+    if world is not None:
+        jattrs.pop("limited", None)
+        jattrs.pop("range", None)
+        jattrs.update(_world_joint_attributes(model, nums, world, i, who))
     if jt == FREE and len(jattrs) == 2:
         ET.SubElement(body, "freejoint", name=jname)
     else:
         ET.SubElement(body, "joint", jattrs)
+
+
+def _world_joint_attributes(model: Model, nums: dict, world, i: int, who: str) -> dict:
+    """The ``<joint>`` attributes of body ``i``'s joint that ``world`` holds: ``limited`` and
+    ``range`` (1-dof joints: the model's ``q_lower``/``q_upper``; ball joints: ``0
+    ball_range``), ``solreflimit``, ``solimplimit``, ``margin``; ``frictionloss``,
+    ``solreffriction``, ``solimpfriction``; ``stiffness`` and ``springref`` (1-dof)."""
+    jt = model.joint_types[i]
+    spec = joint_type(jt)
+    out = {}
+    arr = lambda x: np.asarray(x, np.float64)
+    if spec.nv == 1 or jt == BALL:
+        out["limited"] = "true" if world.limited[i] else "false"
+    if world.limited[i]:
+        if spec.nv == 1:
+            lower, upper = nums["q_lower"][i], nums["q_upper"][i]
+            if not (np.isfinite(lower) and np.isfinite(upper)):
+                raise ModelError(f"{who}: the world limits this joint, but its range "
+                                 f"[{lower}, {upper}] is not finite (MJCF needs both ends)")
+            out["range"] = _vec([lower, upper])
+        elif jt == BALL:
+            out["range"] = _vec([0.0, arr(world.ball_range)[i]])
+        else:
+            raise ModelError(f"{who}: a {jt} joint cannot be limited")
+        out["solreflimit"] = _vec(arr(world.limit_solref)[i])
+        out["solimplimit"] = _vec(arr(world.limit_solimp)[i])
+        out["margin"] = _num(arr(world.limit_margin)[i])
+    sv = model.v_slice(i)
+    dofs = range(sv.start, sv.stop)
+    rows = [d for d in dofs if d in world.friction_dofs]
+    if rows:
+        floss = arr(world.frictionloss)[sv]
+        ref, imp = arr(world.friction_solref)[sv], arr(world.friction_solimp)[sv]
+        if (len(rows) != len(dofs) or np.ptp(floss) > 0 or np.ptp(ref, axis=0).max() > 0
+                or np.ptp(imp, axis=0).max() > 0):
+            raise ModelError(f"{who}: MJCF holds one frictionloss (and solreffriction, "
+                             f"solimpfriction) per joint; the world gives its dofs "
+                             f"{floss.tolist()} (friction rows on dofs {rows})")
+        out["frictionloss"] = _num(floss[0])
+        out["solreffriction"] = _vec(ref[0])
+        out["solimpfriction"] = _vec(imp[0])
+    stiffness = arr(world.stiffness)[i]
+    if stiffness != 0:
+        if spec.nv != 1:
+            raise ModelError(f"{who}: the world gives this {jt} joint a spring; jaxdyn's "
+                             "springs are those of 1-dof joints")
+        out["stiffness"] = _num(stiffness)
+        out["springref"] = _num(arr(world.springref)[i])
+    return out
 
 
 def _inertial_element(body: ET.Element, nums: dict, i: int, who: str,
@@ -305,6 +372,136 @@ def _site_elements(model: Model, world: ET.Element, elements: list[ET.Element]) 
         ET.SubElement(parent, "site", name=fname, pos=_vec(p), quat=_vec(matrix_to_quat(R)))
 
 
+#: The MJCF ``<flag>`` of each ``Options`` switch (written ``"disable"`` when off).
+_OPTION_FLAGS = ("contact", "limit", "frictionloss", "equality", "refsafe")
+#: Sizes MJCF takes per geom type.
+_SIZE_COUNT = {"plane": 3, "sphere": 1, "capsule": 2, "ellipsoid": 3, "cylinder": 2, "box": 3}
+
+
+def _world_elements(root: ET.Element, option: ET.Element, worldbody: ET.Element,
+                    elements: list[ET.Element], model: Model, world) -> None:
+    """A ``World``'s options, geoms and pairs into the document ``to_mjcf`` writes.
+
+    * ``<option>``: timestep, impratio, tolerance, ls_tolerance, iterations, ls_iterations,
+      cone, solmix, fricmix, and a ``<flag ...="disable">`` for every switch that is off.
+    * Every geom in its body (world geoms in ``<worldbody>``) at its placement, with its
+      contact parameters and bitmasks; a mesh geom's vertices as an ``<asset><mesh
+      vertex=...>`` of the geom's name (MuJoCo takes their convex hull and, as for any
+      mesh, moves the geom frame to its centroid and principal axes; it holds the vertices
+      as float32).
+    * The pairs: MuJoCo derives its own candidates from the bodies and bitmasks
+      (``jaxdyn.io.scene.tree_pairs``). Every explicit pair of the world is a
+      ``<contact><pair>`` with its own parameters; a pair of the world MuJoCo would not
+      derive is a ``<pair>`` with the parameters jaxdyn mixes from its geoms (the same
+      contacts); a body pair all of whose derived pairs the world leaves out is an
+      ``<exclude>``. A world that leaves out only some of a body pair's derived pairs (a
+      hand-edited ``Pairs``) is a ``ModelError`` naming them: MuJoCo excludes whole body pairs.
+
+    MuJoCo computes its ``body_invweight0``, ``dof_invweight0`` and ``stat.meaninertia``
+    itself from the written model (``jaxdyn.io.invweight.invweights`` gives the same numbers);
+    a world's own values are not written. Equality constraints are not written (a warning).
+    """
+    from ..collision.driver import contact_params, supported
+    from ..collision.geoms import GEOM_TYPES
+    from .scene import _MJ_PAIRLESS, tree_pairs
+
+    opts, geoms = world.options, world.geoms
+    f = lambda x: float(np.asarray(x, np.float64))
+    option.set("timestep", _num(f(opts.timestep)))
+    option.set("impratio", _num(f(opts.impratio)))
+    option.set("tolerance", _num(f(opts.tolerance)))
+    option.set("ls_tolerance", _num(f(opts.ls_tolerance)))
+    option.set("iterations", str(int(opts.iterations)))
+    option.set("ls_iterations", str(int(opts.ls_iterations)))
+    option.set("cone", opts.cone)
+    option.set("solmix", opts.solmix)
+    option.set("fricmix", opts.fricmix)
+    off = {flag: "disable" for flag in _OPTION_FLAGS if not getattr(opts, flag)}
+    if off:
+        ET.SubElement(option, "flag", off)
+    if world.equalities is not None:
+        warnings.warn("to_mjcf: the world's equality constraints are not written",
+                      UserWarning, stacklevel=3)
+
+    arr = lambda x: np.asarray(x, np.float64)
+    size, pos, rot = arr(geoms.size), arr(geoms.pos), arr(geoms.rot)
+    friction, solref, solimp = arr(geoms.friction), arr(geoms.solref), arr(geoms.solimp)
+    margin, gap = arr(geoms.margin), arr(geoms.gap)
+    asset = None
+    for g in range(geoms.count):
+        kind, gname = geoms.types[g], geoms.names[g]
+        attrs = {"name": gname, "type": kind}
+        if kind == "mesh":
+            m = geoms.meshes
+            k = geoms.meshes_of[g]
+            vert = arr(m.vert[k])[np.asarray(m.valid[k])]
+            if asset is None:
+                asset = ET.Element("asset")
+                root.insert(list(root).index(worldbody), asset)
+            ET.SubElement(asset, "mesh", name=gname, vertex=_vec(vert))
+            attrs["mesh"] = gname
+        elif kind in _SIZE_COUNT:
+            attrs["size"] = _vec(size[g, :_SIZE_COUNT[kind]])
+        else:
+            raise ModelError(f"to_mjcf: geom {gname!r} is a {kind}, which to_mjcf cannot "
+                             "write")
+        attrs.update(pos=_vec(pos[g]), quat=_vec(matrix_to_quat(rot[g])),
+                     friction=_vec(friction[g]), solref=_vec(solref[g]),
+                     solimp=_vec(solimp[g]), margin=_num(margin[g]), gap=_num(gap[g]),
+                     condim=str(geoms.condim[g]), priority=str(geoms.priority[g]),
+                     contype=str(geoms.contype[g]), conaffinity=str(geoms.conaffinity[g]))
+        b = geoms.bodies[g]
+        ET.SubElement(worldbody if b < 0 else elements[b], "geom", attrs)
+
+    # Pairs: MuJoCo's own candidates, against the world's.
+    key = lambda g1, g2: (min(g1, g2), max(g1, g2))
+    pp = world.pairs
+    mixed = {key(g1, g2): k for k, (g1, g2, r) in
+             enumerate(zip(pp.geom1, pp.geom2, pp.explicit)) if r < 0}
+    explicit = {key(g1, g2): k for k, (g1, g2, r) in
+                enumerate(zip(pp.geom1, pp.geom2, pp.explicit)) if r >= 0}
+    derived = {}
+    for g1, g2 in tree_pairs(model.parents, geoms):
+        t = tuple(sorted((geoms.types[g1], geoms.types[g2]), key=GEOM_TYPES.index))
+        if t not in _MJ_PAIRLESS:
+            derived[key(g1, g2)] = t
+    by_body: dict[tuple[int, int], list] = {}
+    for (g1, g2), t in derived.items():
+        if (g1, g2) not in mixed and (g1, g2) not in explicit and supported(*t):
+            b = tuple(sorted((geoms.bodies[g1], geoms.bodies[g2])))
+            by_body.setdefault(b, []).append((g1, g2))
+    excludes, partial = [], []
+    for b, missing in by_body.items():
+        kept = [p for p in mixed if p in derived
+                and tuple(sorted((geoms.bodies[p[0]], geoms.bodies[p[1]]))) == b]
+        (partial if kept else excludes).append((b, missing))
+    if partial:
+        names = [f"{geoms.names[g1]!r}-{geoms.names[g2]!r}" for _, ms in partial
+                 for g1, g2 in ms]
+        raise ModelError(
+            f"to_mjcf: the world leaves out the geom pairs {', '.join(names[:8])}"
+            + (", ..." if len(names) > 8 else "") + " that MuJoCo derives from the bodies and "
+            "bitmasks, but keeps other pairs of the same bodies; MJCF can exclude only whole "
+            "body pairs (set the geoms' contype/conaffinity instead)")
+    extra = sorted(k for p, k in mixed.items() if p not in derived)
+    rows = sorted(explicit.values()) + extra
+    if not rows and not excludes:
+        return
+    contact = ET.SubElement(root, "contact")
+    body_name = lambda b: "world" if b < 0 else model.body_names[b]
+    for (b1, b2), _ in sorted(excludes):
+        ET.SubElement(contact, "exclude", body1=body_name(b1), body2=body_name(b2))
+    if rows:
+        condim, fr, ref, reff, imp, mar, gp = (
+            x if isinstance(x, list) else arr(x) for x in contact_params(world, rows, np.float64))
+        for i, k in enumerate(rows):
+            ET.SubElement(contact, "pair", geom1=geoms.names[pp.geom1[k]],
+                          geom2=geoms.names[pp.geom2[k]], condim=str(condim[i]),
+                          friction=_vec(fr[i]), solref=_vec(ref[i]),
+                          solreffriction=_vec(reff[i]), solimp=_vec(imp[i]),
+                          margin=_num(mar[i]), gap=_num(gp[i]))
+
+
 # --------------------------------------------------------------------------------------------
 # MjModel -> Model
 
@@ -328,6 +525,17 @@ def load_mjcf(path, dtype=None) -> Model:
     return from_mujoco(mj_model, dtype=dtype, source=path)
 
 
+def joint_name(mj_model, j: int) -> str:
+    """The name of MuJoCo joint ``j`` in jaxdyn: its own, or ``f"{body}_joint{k}"`` for the
+    ``k``-th unnamed joint of its body."""
+    import mujoco
+
+    m = mj_model
+    b = int(m.jnt_bodyid[j])
+    body = _name(m, mujoco.mjtObj.mjOBJ_BODY, b, f"body{b}")
+    return _name(m, mujoco.mjtObj.mjOBJ_JOINT, j, f"{body}_joint{j - int(m.body_jntadr[b])}")
+
+
 def _name(mj_model, objtype, i: int, default: str) -> str:
     import mujoco
 
@@ -347,8 +555,13 @@ def from_mujoco(mj_model, dtype=None, *, source: str | None = None) -> Model:
     Raises:
         ModelError: naming the body or joint that cannot be represented.
     """
+    return _from_mujoco(mj_model, dtype, source)
+
+
+def _from_mujoco(mj_model, dtype, source, scene: bool = False) -> Model:
+    """``from_mujoco``; ``scene``: for ``load_scene`` (``_check_unsupported``)."""
     source = source or "an MjModel"
-    _check_unsupported(mj_model, f" in {source}")
+    _check_unsupported(mj_model, f" in {source}", scene)
     tree = _MujocoTree(mj_model, source)
     for b in range(1, mj_model.nbody):
         tree.add_body(b)
@@ -417,7 +630,7 @@ class _MujocoTree:
         m, bname = self.m, self.body_names[b]
         j = int(m.body_jntadr[b]) + k
         jtype = int(m.jnt_type[j])
-        jname = _name(m, self.obj.mjOBJ_JOINT, j, f"{bname}_joint{k}")
+        jname = joint_name(m, j)
         who = f"joint {jname!r} of body {bname!r}{self.where}"
         axis = np.array(m.jnt_axis[j], float)
         if rotated_after_ball is not None and jtype in (_MJ_HINGE, _MJ_BALL):
@@ -512,9 +725,10 @@ def _dof_values(m, j: int, nv: int, jt: str, who: str):
     return arm, damp
 
 
-def _check_unsupported(m, where: str) -> None:
+def _check_unsupported(m, where: str, scene: bool = False) -> None:
     """Errors for what changes the tree's dynamics and cannot be represented; warnings for
-    what is dropped."""
+    what is dropped (``scene``: for ``jaxdyn.load_scene``, which keeps or names the world's
+    parts itself: equalities, tendons, springs, friction loss, geoms, limits)."""
     import mujoco
 
     def jname(j):
@@ -528,16 +742,16 @@ def _check_unsupported(m, where: str) -> None:
         raise ModelError(f"tendon {tname!r} has armature, which adds to the mass matrix; "
                          f"tendons are not supported{where}")
     dropped = []
-    if m.neq:
+    if m.neq and not scene:
         dropped.append(f"{m.neq} equality constraint(s) (connect and weld ones: "
                        "jaxdyn.contacts.mujoco_equalities)")
-    if m.ntendon:
+    if m.ntendon and not scene:
         dropped.append(f"{m.ntendon} tendon(s)")
     stiff = np.flatnonzero(np.asarray(m.jnt_stiffness))
-    if stiff.size:
+    if stiff.size and not scene:
         dropped.append("joint springs (stiffness) on " + ", ".join(map(repr, map(jname, stiff))))
     fl = np.flatnonzero(np.asarray(m.dof_frictionloss))
-    if fl.size:
+    if fl.size and not scene:
         joints = sorted({jname(int(m.dof_jntid[d])) for d in fl})
         dropped.append("friction loss on " + ", ".join(map(repr, joints)))
     if np.any(np.asarray(m.body_gravcomp) != 0):
@@ -558,7 +772,7 @@ def _check_unsupported(m, where: str) -> None:
     if dropped:
         warnings.warn(f"from_mujoco{where}: not rigid-body tree dynamics, dropped: "
                       + "; ".join(dropped), UserWarning, stacklevel=3)
-    world = _world_parts(m)
+    world = [] if scene else _world_parts(m)
     if world:
         warnings.warn(f"from_mujoco{where}: the Model is the rigid-body tree; not in it: "
                       + "; ".join(world) + " (jaxdyn.load_scene keeps them)", UserWarning,

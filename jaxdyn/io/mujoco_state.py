@@ -126,6 +126,11 @@ class MujocoMap:
         m, model = self.mj_model, self.model
         name = model.joint_names[i]
         jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
+        if jid < 0:  # an unnamed MuJoCo joint: from_mujoco calls it f"{body}_joint{k}"
+            from .mujoco import joint_name
+
+            jid = next((j for j in range(m.njnt) if not mujoco.mj_id2name(
+                m, mujoco.mjtObj.mjOBJ_JOINT, j) and joint_name(m, j) == name), -1)
         if jid < 0:
             raise ModelError(f"MuJoCo model has no joint {name!r} (jaxdyn joint {i}, body "
                              f"{model.body_names[i]!r}); joints are matched by name")
