@@ -5,13 +5,13 @@ and whole trajectories of ``mj_step``; against MJX in float32; and bad input.
 
 One compiled program per scene and function (states batched with ``vmap``)."""
 
+import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
 import world_scenes as S
 
-import jax
-import jax.numpy as jnp
 import jaxdyn
 from jaxdyn.io.mujoco_state import MujocoMap
 

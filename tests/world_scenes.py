@@ -41,7 +41,7 @@ BOX = f"""
 </mujoco>"""
 
 #: A sphere rolling on the floor (rolling friction, condim 6, elliptic cone).
-SPHERE = f"""
+SPHERE = """
 <mujoco model="sphere">
   <option timestep="0.002" cone="elliptic" impratio="3"/>
   <worldbody>
