@@ -27,7 +27,7 @@ from .contacts.constraint import Constraints, contact_forces, make_constraint
 from .contacts.solver import solve
 from .dynamics import forward_dynamics, mass_matrix
 from .joint_types import joint_type
-from .joints import body_acceleration, world_acceleration, world_velocity, world_velocity_matrix
+from .joints import body_acceleration, world_acceleration, world_velocity_matrix
 from .kinematics import parent_transforms, world_transforms
 from .model import Model
 from .world import World, check_world
@@ -88,12 +88,11 @@ def forward_in_world(model: Model, world: World, q, qd, tau, dt, f_ext=None) -> 
     W = world_velocity_matrix(model, q)
     M_u = W @ M @ W.T
     a0_u = world_acceleration(model, q, qd, a0)
-    u = world_velocity(model, q, qd)
     contact = None
     if world.options.contact and world.pairs.count:
         R, p = world_transforms(model, parent_transforms(model, q))
         contact = collide(world, R, p)
-    rows = make_constraint(model, world, q, u, contact, dt)
+    rows = make_constraint(model, world, q, qd, contact, dt)
     opts = world.options
     sol = solve(rows, M_u, a0_u, tolerance=opts.tolerance, ls_tolerance=opts.ls_tolerance,
                 meaninertia=world.meaninertia, iterations=opts.iterations,

@@ -3,12 +3,13 @@
 (velocities and reference accelerations) for a ``World``'s joint limits, dof friction loss
 and the contacts collision found.
 
-Rows are in MuJoCo's order: friction loss, limits, contacts (equalities, first in MuJoCo, are
-not rows yet). Their number is static: two per limited 1-dof joint (lower, upper), one per
-limited ball joint, one per friction-loss dof, and per contact slot 1 (condim 1), ``2 (condim
-- 1)`` (pyramidal cone) or ``condim`` (elliptic); a row is ``active`` where MuJoCo would create
-it (a limit within its margin, a contact slot that holds a contact), and an inactive row has
-zero Jacobian, ``D`` and force, so shapes never depend on the state.
+Rows are in MuJoCo's order: equalities, friction loss, limits, contacts. Their number is
+static: 3 per connect, 6 per weld, 1 per joint coupling, one per friction-loss dof, two per
+limited 1-dof joint (lower, upper), one per limited ball joint, and per contact slot 1 (condim
+1), ``2 (condim - 1)`` (pyramidal cone) or ``condim`` (elliptic); a row is ``active`` where
+MuJoCo would create it (an active equality, a limit within its margin, a contact slot that
+holds a contact), and an inactive row has zero Jacobian, ``D`` and force, so shapes never
+depend on the state.
 
 Coordinates: rows act on MuJoCo's velocity coordinates ``u = jaxdyn.joints.world_velocity(q,
 qd)`` (a free joint's linear velocity in the world frame), in jaxdyn's dof order: the row
@@ -87,6 +88,60 @@ jax.tree_util.register_dataclass(
     data_fields=["J", "pos", "margin", "frictionloss", "vel", "aref", "R", "D", "active",
                  "mu", "friction"],
     meta_fields=["type", "id", "cones"])
+
+
+EQUALITY_KINDS = ("connect", "weld", "joint")
+
+
+@dataclass(frozen=True)
+class Equalities:
+    """Soft equality constraints (MuJoCo's ``connect``, ``weld`` and ``joint`` equalities).
+
+    Static: ``names``, ``kinds`` (``EQUALITY_KINDS``), ``body1``, ``body2`` (neq,) the jaxdyn
+    bodies of a connect or weld (-1: the world), ``joint1``, ``joint2`` (neq,) the jaxdyn
+    bodies (joints) of a joint equality (-1: none).
+    Arrays (neq, ...): ``anchor1``, ``anchor2`` (3) the points held together, in body 1's and
+    body 2's frames; ``frame1``, ``frame2`` (3, 3) the orientations a weld holds equal, in the
+    bodies' frames (MuJoCo's body or site frames, a weld's ``relpose`` folded into
+    ``frame1``); ``torquescale``; ``polycoef`` (5) and ``ref1``, ``ref2`` of a joint coupling
+    ``q1 - ref1 = c0 + c1 x + c2 x^2 + c3 x^3 + c4 x^4``, ``x = q2 - ref2``; ``solref`` (2),
+    ``solimp`` (5); ``invweight1``, ``invweight2`` (2) of the two bodies (MuJoCo's
+    ``body_invweight0``); ``active`` bool (MuJoCo's ``eq_active``).
+    """
+
+    names: tuple[str, ...] = _static()
+    kinds: tuple[str, ...] = _static()
+    body1: tuple[int, ...] = _static()
+    body2: tuple[int, ...] = _static()
+    joint1: tuple[int, ...] = _static()
+    joint2: tuple[int, ...] = _static()
+    anchor1: jax.Array = None
+    anchor2: jax.Array = None
+    frame1: jax.Array = None
+    frame2: jax.Array = None
+    torquescale: jax.Array = None
+    polycoef: jax.Array = None
+    ref1: jax.Array = None
+    ref2: jax.Array = None
+    solref: jax.Array = None
+    solimp: jax.Array = None
+    invweight1: jax.Array = None
+    invweight2: jax.Array = None
+    active: jax.Array = None
+
+    @property
+    def count(self) -> int:
+        return len(self.kinds)
+
+    def replace(self, **changes) -> Equalities:
+        return Equalities(**{**self.__dict__, **changes})
+
+
+jax.tree_util.register_dataclass(
+    Equalities,
+    data_fields=["anchor1", "anchor2", "frame1", "frame2", "torquescale", "polycoef", "ref1",
+                 "ref2", "solref", "solimp", "invweight1", "invweight2", "active"],
+    meta_fields=["names", "kinds", "body1", "body2", "joint1", "joint2"])
 
 
 # --------------------------------------------------------------------------------------------
@@ -178,17 +233,127 @@ class _Rows:
 
     def __init__(self):
         self.type, self.id = [], []
-        self.friction_row, self.imp_row = [], []  # static: K = 0; the row giving imp
+        self.friction_row = []  # static: K = 0
         self.parts = {k: [] for k in ("J", "pos", "margin", "frictionloss", "active", "diag",
-                                      "solref", "solimp")}
+                                      "solref", "solimp", "imp_pos", "imp_margin")}
 
-    def add(self, types, ids, friction_row, imp_row, **arrays):
+    def add(self, types, ids, friction_row, **arrays):
+        """Rows of one block; ``imp_pos``/``imp_margin`` (default ``pos``/``margin``): the
+        violation each row's impedance is computed from (a constraint's rows share one:
+        ``getposdim``)."""
         self.type += list(types)
         self.id += list(ids)
         self.friction_row += list(friction_row)
-        self.imp_row += list(imp_row)
+        arrays.setdefault("imp_pos", arrays["pos"])
+        arrays.setdefault("imp_margin", arrays["margin"])
         for k, v in arrays.items():
             self.parts[k].append(v)
+
+
+def _world_point(Xw, body, local):
+    """World points (n, 3) of points ``local`` (n, 3) fixed to ``body`` (static; -1: world)."""
+    R, p = Xw
+    nb = R.shape[0]
+    idx = np.asarray([b if b >= 0 else nb for b in body])
+    R = jnp.concatenate([R, jnp.eye(3, dtype=R.dtype)[None]])[idx]
+    p = jnp.concatenate([p, jnp.zeros((1, 3), p.dtype)])[idx]
+    return spatial.matvec(R, local) + p, R
+
+
+def _weld_error(R1, R2):
+    """(e_w (n,), e_v (n, 3)): the unit quaternion of ``R2^T R1`` (w >= 0), MuJoCo's weld
+    error ``neg(q2) q1``."""
+    from .rigid import _quaternion
+
+    e = jax.vmap(lambda a, b: _quaternion(spatial.matmul(spatial.transpose(b), a)))(R1, R2)
+    return e[:, 0], e[:, 1:]
+
+
+def _connect_weld(model, eqs, q, kinds):
+    """(cpos (m,), J (m, nv), per-constraint violation norms (n,)) of the connect (3 rows)
+    or weld (6 rows) equalities ``kinds`` selects, in MuJoCo's velocity coordinates."""
+    from ..kinematics import parent_transforms, world_transforms
+
+    k = np.asarray(kinds)
+    b1 = [eqs.body1[i] for i in k]
+    b2 = [eqs.body2[i] for i in k]
+    Xw = world_transforms(model, parent_transforms(model, q))
+    axes = velocity_axes(model, Xw)
+    p1, R1 = _world_point(Xw, b1, eqs.anchor1[k])
+    p2, R2 = _world_point(Xw, b2, eqs.anchor2[k])
+    Jp1, Jr1 = point_jacobians(model, axes, b1, p1)
+    Jp2, Jr2 = point_jacobians(model, axes, b2, p2)
+    cpos, J = p1 - p2, Jp1 - Jp2  # (n, 3), (n, 3, nv): body 1 relative to body 2
+    if eqs.kinds[k[0]] == "connect":
+        return cpos.reshape(-1), J.reshape(-1, model.nv), jnp.linalg.norm(cpos, axis=1)
+    ts = eqs.torquescale[k]
+    ew, ev = _weld_error(spatial.matmul(R1, eqs.frame1[k]), spatial.matmul(R2, eqs.frame2[k]))
+    # d/dt of the error's vector part: 1/2 (e_w b + b x e_v), b = frame 2's axes of
+    # omega_1 - omega_2 (the vector part of (0, b) * e)
+    b = jnp.einsum("nji,njv->niv", spatial.matmul(R2, eqs.frame2[k]), Jr1 - Jr2)
+    Jrot = 0.5 * (ew[:, None, None] * b + jnp.cross(b, ev[:, :, None], axisa=1, axisb=1,
+                                                     axisc=1))
+    crot = ts[:, None] * ev
+    cpos6 = jnp.concatenate([cpos, crot], axis=1)
+    J6 = jnp.concatenate([J, ts[:, None, None] * Jrot], axis=1)
+    return cpos6.reshape(-1), J6.reshape(-1, model.nv), jnp.linalg.norm(cpos6, axis=1)
+
+
+def _equality_rows(model, world, q, qd, u, rows, dtype):
+    """Equality constraints (``mj_instantiateEquality``): 3 rows per connect, 6 per weld
+    (translation, then rotation), 1 per joint coupling; connects and welds subtract MuJoCo's
+    ``Jdot v`` from their reference acceleration (``mj_Jdotv``), which is returned."""
+    from ..joints import integrate_configuration
+
+    eqs = world.equalities
+    inv_dof = jnp.asarray(world.dof_invweight, dtype)
+    jdotv = []
+    for kind in EQUALITY_KINDS:
+        idx = [i for i in range(eqs.count) if eqs.kinds[i] == kind]
+        if not idx:
+            continue
+        k = np.asarray(idx)
+        n = len(idx)
+        act = jnp.asarray(eqs.active, bool)[k]
+        if kind == "joint":
+            j1 = [eqs.joint1[i] for i in idx]
+            j2 = [eqs.joint2[i] for i in idx]
+            has2 = np.asarray([j >= 0 for j in j2])
+            q1 = q[np.asarray([model.q_offsets[j] for j in j1])]
+            q2 = q[np.asarray([model.q_offsets[max(j, 0)] for j in j2])]
+            c = eqs.polycoef[k]
+            x = jnp.where(has2, q2 - eqs.ref2[k], 0.0)
+            poly = c[:, 1] * x + c[:, 2] * x ** 2 + c[:, 3] * x ** 3 + c[:, 4] * x ** 4
+            cpos = q1 - eqs.ref1[k] - c[:, 0] - jnp.where(has2, poly, 0.0)
+            deriv = c[:, 1] + 2 * c[:, 2] * x + 3 * c[:, 3] * x ** 2 + 4 * c[:, 4] * x ** 3
+            d1 = np.asarray([model.v_offsets[j] for j in j1])
+            d2 = np.asarray([model.v_offsets[max(j, 0)] for j in j2])
+            J = jnp.zeros((n, model.nv), dtype).at[np.arange(n), d1].add(1.0)
+            J = J.at[np.arange(n), d2].add(jnp.where(has2, -deriv, 0.0))
+            diag = inv_dof[d1] + jnp.where(has2, inv_dof[d2], 0.0)
+            norms, r = jnp.abs(cpos), 1
+            jdotv.append(jnp.zeros(n, dtype))
+        else:
+            cpos, J, norms = _connect_weld(model, eqs, q, idx)
+            r = 3 if kind == "connect" else 6
+            # Jdot u: the rate of J u along the motion (u held), forward-mode
+            moved = lambda e, idx=idx: _connect_weld(
+                model, eqs, integrate_configuration(model, q, qd, e), idx)[1] @ u
+            jdotv.append(jax.jvp(moved, (jnp.zeros((), dtype),), (jnp.ones((), dtype),))[1])
+            w1, w2 = eqs.invweight1[k], eqs.invweight2[k]
+            tran, rot = w1[:, 0] + w2[:, 0], w1[:, 1] + w2[:, 1]
+            diag = (tran[:, None] if r == 3 else
+                    jnp.concatenate([jnp.repeat(tran[:, None], 3, 1),
+                                     jnp.repeat(rot[:, None], 3, 1)], 1)).reshape(-1)
+        m = n * r
+        rep = lambda x, r=r: jnp.repeat(x, r, axis=0)
+        rows.add([EQUALITY] * m, np.repeat(k, r).tolist(), friction_row=[False] * m,
+                 J=jnp.where(rep(act)[:, None], J, 0.0), pos=cpos,
+                 margin=jnp.zeros(m, dtype), frictionloss=jnp.zeros(m, dtype),
+                 active=rep(act), diag=jnp.broadcast_to(diag, (m,)),
+                 solref=rep(eqs.solref[k]), solimp=rep(eqs.solimp[k]), imp_pos=rep(norms),
+                 imp_margin=jnp.zeros(m, dtype))
+    return jnp.concatenate(jdotv) if jdotv else jnp.zeros(0, dtype)
 
 
 def _limit_rows(model, world, q, rows, dtype):
@@ -218,7 +383,7 @@ def _limit_rows(model, world, q, rows, dtype):
         sign = np.tile([1.0, -1.0], len(single))
         J = jnp.zeros((n, nv), dtype).at[np.arange(n), np.repeat(dofs, 2)].set(sign)
         rows.add([LIMIT_JOINT] * n, np.repeat(b, 2).tolist(), friction_row=[False] * n,
-                 imp_row=np.arange(n) + len(rows.type), J=jnp.where(active[:, None], J, 0.0),
+                 J=jnp.where(active[:, None], J, 0.0),
                  pos=dist, margin=margin, frictionloss=jnp.zeros(n, dtype), active=active,
                  diag=jnp.repeat(invweight[dofs], 2), solref=jnp.repeat(solref_all[b], 2, 0),
                  solimp=jnp.repeat(solimp_all[b], 2, 0))
@@ -229,8 +394,8 @@ def _limit_rows(model, world, q, rows, dtype):
         dist = (jnp.asarray(world.ball_range, dtype)[b] - angle)[None]
         active = dist < margin_all[b]
         J = jnp.zeros((1, nv), dtype).at[0, dof:dof + 3].set(-axis)
-        rows.add([LIMIT_JOINT], [b], friction_row=[False], imp_row=[len(rows.type)],
-                 J=jnp.where(active[:, None], J, 0.0), pos=dist, margin=margin_all[b][None],
+        rows.add([LIMIT_JOINT], [b], friction_row=[False], J=jnp.where(active[:, None], J, 0.0),
+                 pos=dist, margin=margin_all[b][None],
                  frictionloss=jnp.zeros(1, dtype), active=active, diag=invweight[dof][None],
                  solref=solref_all[b][None], solimp=solimp_all[b][None])
 
@@ -258,7 +423,7 @@ def _friction_rows(model, world, rows, dtype):
              diag=jnp.asarray(world.dof_invweight, dtype)[idx],
              solref=jnp.asarray(world.friction_solref, dtype)[idx],
              solimp=jnp.asarray(world.friction_solimp, dtype)[idx],
-             friction_row=[True] * n, imp_row=np.arange(n) + len(rows.type))
+             friction_row=[True] * n)
 
 
 def _contact_rows(model, world, contact, axes, rows, dtype):
@@ -310,7 +475,7 @@ def _contact_rows(model, world, contact, axes, rows, dtype):
         first = len(rows.type)
         layout.append((kind, dim, slots, first, r))
         rows.add([kind] * (n * r), np.repeat(slots, r).tolist(), friction_row=friction_row * n,
-                 imp_row=np.repeat(first + r * np.arange(n), r),
+                 imp_pos=jnp.repeat(dist, r), imp_margin=jnp.repeat(incl, r),
                  J=jnp.where(act[:, None, None], J, 0.0).reshape(n * r, -1),
                  pos=pos.reshape(-1), margin=margin.reshape(-1),
                  frictionloss=jnp.zeros(n * r, dtype), active=jnp.repeat(act, r),
@@ -319,16 +484,21 @@ def _contact_rows(model, world, contact, axes, rows, dtype):
     return layout
 
 
-def make_constraint(model, world, q, u, contact, dt) -> Constraints:
+def make_constraint(model, world, q, qd, contact, dt) -> Constraints:
     """MuJoCo's ``mj_makeConstraint`` and ``mj_referenceConstraint``: the rows (module notes)
-    of ``world``'s limits and friction loss and of the ``contact`` buffer (``collide``'s), at
-    ``q`` (nq,) and MuJoCo velocity coordinates ``u`` (nv,), for a step ``dt`` (the solref
-    safety bound ``timeconst >= 2 dt``)."""
+    of ``world``'s equalities, friction loss and limits and of the ``contact`` buffer
+    (``collide``'s), at ``q`` (nq,) and ``qd`` (nv,) (jaxdyn's coordinates), for a step ``dt``
+    (the solref safety bound ``timeconst >= 2 dt``)."""
+    from ..joints import world_velocity
     from ..kinematics import parent_transforms, world_transforms
 
     dtype = jnp.result_type(q, model.dtype)
     opts = world.options
+    u = world_velocity(model, q, qd)
     rows = _Rows()
+    jdotv = None
+    if opts.equality and world.equalities is not None and world.equalities.count:
+        jdotv = _equality_rows(model, world, q, qd, u, rows, dtype)
     if opts.frictionloss:
         _friction_rows(model, world, rows, dtype)
     if opts.limit:
@@ -347,9 +517,7 @@ def make_constraint(model, world, q, u, contact, dt) -> Constraints:
     J, pos, margin, active = cat["J"], cat["pos"], cat["margin"], cat["active"]
     solref = _solref(cat["solref"], jnp.asarray(dt, dtype), opts.refsafe)
     solimp = _solimp(cat["solimp"])
-    # one impedance per constraint: a contact's rows take its first (normal) row's
-    imp_row = np.asarray(rows.imp_row)
-    imp = impedance(solimp, pos[imp_row], margin[imp_row])
+    imp = impedance(solimp, cat["imp_pos"], cat["imp_margin"])
     R = jnp.maximum(MINVAL, (1 - imp) * cat["diag"] / imp)
     K, B = _reference_gains(solref, solimp)
     types = np.asarray(rows.type)
@@ -390,6 +558,8 @@ def make_constraint(model, world, q, u, contact, dt) -> Constraints:
     D = jnp.where(active, 1 / R, 0.0)
     vel = J @ u
     aref = -B * vel - K * imp * (pos - margin)
+    if jdotv is not None:  # connects and welds: minus Jdot u (mj_Jdotv)
+        aref = aref.at[:jdotv.shape[0]].add(-jdotv)
     return Constraints(tuple(rows.type), tuple(int(i) for i in rows.id), tuple(cones), J, pos,
                        margin, cat["frictionloss"], vel, jnp.where(active, aref, 0.0),
                        R, D, active, mu, friction)

@@ -229,14 +229,13 @@ def solve(c: Constraints, M, qacc_smooth, *, tolerance, ls_tolerance, meaninerti
         return jar, force, quad, cones, grad, cost
 
     def cond(state):
-        k, _, _, _, _, done = state
+        k, _, _, _, done = state
         return (k < iterations) & ~done
 
     def body(state):
-        k, a, cost, gradient, _, _ = state
-        jar, _, quad, cones, grad, _ = evaluate(a)
+        k, a, (jar, _, quad, cones, grad, cost), gradient, _ = state
         H = _hessian(c, M, quad, cones)
-        search = -linalg.cho_solve(linalg.cholesky(H), grad)
+        search = -linalg.spd_solve(H, grad)
         # MuJoCo's Newton decrement 1/2 grad^T H^-1 grad: converged without a step (at the
         # start only together with the gradient criterion)
         decrement = jnp.maximum(0.0, -0.5 * scale * jnp.dot(grad, search))
@@ -248,15 +247,14 @@ def solve(c: Constraints, M, qacc_smooth, *, tolerance, ls_tolerance, meaninerti
                              jnp.dot(search, Mv), gtol, ls_iterations)
         alpha = jnp.where((snorm < MINVAL) | converged, 0.0, alpha)
         a_new = a + alpha * search
-        _, _, _, _, grad_new, cost_new = evaluate(a_new)
-        improvement = scale * (cost - cost_new)
-        gradient = scale * jnp.sqrt(jnp.dot(grad_new, grad_new))
+        new = evaluate(a_new)
+        improvement = scale * (cost - new[-1])
+        gradient = scale * jnp.sqrt(jnp.dot(new[-2], new[-2]))
         done = ((improvement > 0) & (improvement < tol)) | (gradient < tol) | (alpha == 0)
-        return k + jnp.where(converged, 0, 1), a_new, cost_new, gradient, improvement, done
+        return k + jnp.where(converged, 0, 1), a_new, new, gradient, done
 
-    _, _, _, _, grad, cost = evaluate(a0)
-    gradient = scale * jnp.sqrt(jnp.dot(grad, grad))
-    start = (jnp.zeros((), jnp.int32), a0, cost, gradient, jnp.zeros((), dtype), gradient < tol)
-    k, a, cost, gradient, _, _ = jax.lax.while_loop(cond, body, start)
-    force = constraint_state(c, c.J @ a - c.aref, hessian=False)[0]
+    first = evaluate(a0)
+    gradient = scale * jnp.sqrt(jnp.dot(first[-2], first[-2]))
+    start = (jnp.zeros((), jnp.int32), a0, first, gradient, gradient < tol)
+    k, a, (_, force, _, _, _, cost), gradient, _ = jax.lax.while_loop(cond, body, start)
     return Solution(a, force, k, gradient, cost)
