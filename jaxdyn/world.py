@@ -42,7 +42,10 @@ class Options:
 
     Static: ``cone`` ("pyramidal" or "elliptic"), ``iterations`` and ``ls_iterations`` (the
     Newton solver's and its line search's budgets), ``solmix`` and ``fricmix`` (``SOLMIX``,
-    ``FRICMIX``: how two geoms' contact parameters mix), and the switches ``contact``, ``limit``,
+    ``FRICMIX``: how two geoms' contact parameters mix), ``max_contacts`` (None: every
+    candidate pair's contact slots get constraint rows; an int: at most that many contacts
+    per condim, the deepest: fewer rows, the same result while no more are touching), and the
+    switches ``contact``, ``limit``,
     ``frictionloss``, ``equality`` (MuJoCo's ``mjDSBL_*`` flags, inverted) and ``refsafe``
     (``solref[0] >= 2 dt``). Data: ``timestep`` (the default step), ``impratio``,
     ``tolerance`` and ``ls_tolerance``.
@@ -53,6 +56,7 @@ class Options:
     ls_iterations: int = _static(default=50)
     solmix: str = _static(default="average")
     fricmix: str = _static(default="max")
+    max_contacts: int | None = _static(default=None)
     contact: bool = _static(default=True)
     limit: bool = _static(default=True)
     frictionloss: bool = _static(default=True)
@@ -71,12 +75,16 @@ class Options:
                                  f"{getattr(out, name)!r}")
         if int(out.iterations) < 1 or int(out.ls_iterations) < 1:
             raise ValueError("Options.iterations and ls_iterations must be >= 1")
+        if out.max_contacts is not None and int(out.max_contacts) < 1:
+            raise ValueError(f"Options.max_contacts must be None or >= 1, got "
+                             f"{out.max_contacts!r}")
         return out
 
 
 jax.tree_util.register_dataclass(
     Options, data_fields=["timestep", "impratio", "tolerance", "ls_tolerance"],
-    meta_fields=["cone", "iterations", "ls_iterations", "solmix", "fricmix", "contact",
+    meta_fields=["cone", "iterations", "ls_iterations", "solmix", "fricmix", "max_contacts",
+                 "contact",
                  "limit", "frictionloss", "equality", "refsafe"])
 
 

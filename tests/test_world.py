@@ -64,7 +64,8 @@ def test_contacts_one_by_one_every_pair_kind(pile):
         _, mj_contacts, _, _ = S.mj_forward_at(m, qpos[s], qvel[s])
         c = jax.tree_util.tree_map(lambda x, s=s: x[s], out.contact)
         active = np.flatnonzero(np.asarray(c.active))
-        mine = [(c.geom1[k], c.geom2[k], k) for k in active]
+        g1, g2 = np.asarray(c.geom1), np.asarray(c.geom2)
+        mine = [(int(g1[k]), int(g2[k]), k) for k in active]
         theirs = [x for x in mj_contacts if not x["excluded"]]
         assert len(mine) == len(theirs), f"state {s}: {len(mine)} contacts, MuJoCo {len(theirs)}"
         for x in theirs:
@@ -95,8 +96,9 @@ def test_forward_accelerations_and_contact_forces(pile):
         for i, con in enumerate(d.contact):
             if con.exclude:
                 continue
+            g1, g2 = np.asarray(c.geom1), np.asarray(c.geom2)
             cands = [k for k in np.flatnonzero(np.asarray(c.active))
-                     if (c.geom1[k], c.geom2[k]) == tuple(con.geom)]
+                     if (g1[k], g2[k]) == tuple(con.geom)]
             k = min(cands, key=lambda k: np.abs(np.asarray(c.pos[k]) - con.pos).max())
             np.testing.assert_allclose(forces[s, k, :con.dim], _mj_contact_force(m, d, i)[:con.dim],
                                        atol=1e-8, rtol=1e-8)

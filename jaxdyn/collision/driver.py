@@ -64,16 +64,18 @@ def supported(t1: str, t2: str) -> bool:
 class Contact:
     """``ncon`` contact slots (MuJoCo's ``mjContact`` array, fixed size).
 
-    Static: ``geom1``, ``geom2`` (ncon,) the geoms of each slot, ``dim`` (ncon,) its condim.
-    Arrays: ``dist`` (ncon,) signed distance (negative: penetration), ``pos`` (ncon, 3) the
+    Static: ``dim`` (ncon,) each slot's condim.
+    Arrays: ``geom1``, ``geom2`` (ncon,) int the geoms of each slot (a slot keeps its pair
+    unless ``Options.max_contacts`` compacts the buffer), ``dist`` (ncon,) signed distance
+    (negative: penetration), ``pos`` (ncon, 3) the
     point midway between the surfaces, ``frame`` (ncon, 3, 3) rows (normal from geom1 to
     geom2, tangent, tangent), ``includemargin`` (ncon,), ``friction`` (ncon, 5), ``solref``
     (ncon, 2), ``solreffriction`` (ncon, 2), ``solimp`` (ncon, 5), and ``active`` (ncon,)
     bool: the slot holds a contact that gets constraint rows."""
 
-    geom1: tuple[int, ...] = _static()
-    geom2: tuple[int, ...] = _static()
     dim: tuple[int, ...] = _static()
+    geom1: jax.Array = None
+    geom2: jax.Array = None
     dist: jax.Array = None
     pos: jax.Array = None
     frame: jax.Array = None
@@ -86,14 +88,14 @@ class Contact:
 
     @property
     def count(self) -> int:
-        return len(self.geom1)
+        return len(self.dim)
 
 
 jax.tree_util.register_dataclass(
     Contact,
-    data_fields=["dist", "pos", "frame", "includemargin", "friction", "solref",
-                 "solreffriction", "solimp", "active"],
-    meta_fields=["geom1", "geom2", "dim"])
+    data_fields=["geom1", "geom2", "dist", "pos", "frame", "includemargin", "friction",
+                 "solref", "solreffriction", "solimp", "active"],
+    meta_fields=["dim"])
 
 
 def geom_poses(geoms, body_rotations, body_positions):
@@ -244,7 +246,7 @@ def contact_params(world, pairs: list[int], dtype):
 
 
 def slot_layout(world):
-    """Static: (geom1, geom2, dim) per contact slot, in the buffer's order."""
+    """Static: (geom1, geom2, dim) per contact slot of the full buffer, in its order."""
     geom1, geom2, dim = [], [], []
     for kind, pairs in _groups(world):
         n = PAIR_FUNCTIONS[kind][1]
@@ -258,14 +260,15 @@ def slot_layout(world):
 
 def collide(world, body_rotations, body_positions) -> Contact:
     """MuJoCo's ``mj_collision`` at the bodies' world poses (R (nbodies, 3, 3), p (nbodies,
-    3), e.g. ``jaxdyn.forward_kinematics``): the ``Contact`` buffer of every candidate pair.
+    3), e.g. ``jaxdyn.forward_kinematics``): the ``Contact`` buffer of every candidate pair,
+    compacted to ``world.options.max_contacts`` per condim when set (``compact_contacts``).
 
     Contacts are compared one by one with MuJoCo's by geom pair and position (MuJoCo orders
     them by its broadphase; here they are in pair-kind order)."""
     dtype = body_rotations.dtype
     geoms = world.geoms
     pos, mat = geom_poses(geoms, body_rotations, body_positions)
-    parts, g1s, g2s, dims = [], [], [], []
+    parts, dims = [], []
     for kind, pairs in _groups(world):
         fn, n = PAIR_FUNCTIONS[kind]
         i1 = np.array([world.pairs.geom1[k] for k in pairs])
@@ -277,17 +280,44 @@ def collide(world, body_rotations, body_positions) -> Contact:
         frame = jax.vmap(jax.vmap(primitives.make_frame))(f.normal, f.tangent)
         per_slot = lambda x, n=n: jnp.repeat(x, n, axis=0)
         parts.append(dict(
+            geom1=jnp.asarray(np.repeat(i1, n), jnp.int32),
+            geom2=jnp.asarray(np.repeat(i2, n), jnp.int32),
             dist=f.dist.reshape(-1), pos=f.pos.reshape(-1, 3), frame=frame.reshape(-1, 3, 3),
             includemargin=per_slot(margin), friction=per_slot(friction),
             solref=per_slot(solref), solreffriction=per_slot(solreffriction),
             solimp=per_slot(solimp),
             active=(f.valid & (f.dist < margin[:, None])).reshape(-1)))
-        g1s += np.repeat(i1, n).tolist()
-        g2s += np.repeat(i2, n).tolist()
         dims += np.repeat(condim, n).tolist()
     if not parts:
         z = jnp.zeros((0,), dtype)
-        return Contact((), (), (), z, z.reshape(0, 3), z.reshape(0, 3, 3), z, z.reshape(0, 5),
+        zi = jnp.zeros((0,), jnp.int32)
+        return Contact((), zi, zi, z, z.reshape(0, 3), z.reshape(0, 3, 3), z, z.reshape(0, 5),
                        z.reshape(0, 2), z.reshape(0, 2), z.reshape(0, 5), z.astype(bool))
     cat = {k: jnp.concatenate([p[k] for p in parts]) for k in parts[0]}
-    return Contact(tuple(g1s), tuple(g2s), tuple(dims), **cat)
+    contact = Contact(tuple(dims), **cat)
+    cap = world.options.max_contacts
+    return contact if cap is None else compact_contacts(contact, cap)
+
+
+def compact_contacts(contact: Contact, capacity: int) -> Contact:
+    """The buffer with at most ``capacity`` slots per condim: the deepest active contacts of
+    each condim (``lax.top_k`` of ``-dist``), then inactive slots. Exact while no condim has
+    more active contacts than ``capacity``; beyond that, the shallowest are dropped (MJX's
+    ``max_contact_points`` does the same)."""
+    dims = np.asarray(contact.dim)
+    keep, out_dims = [], []
+    for d in sorted(set(contact.dim)):
+        slots = np.flatnonzero(dims == d)
+        if len(slots) <= capacity:
+            keep.append(jnp.asarray(slots))
+            out_dims += [d] * len(slots)
+            continue
+        score = jnp.where(contact.active[slots], -contact.dist[slots], -jnp.inf)
+        _, best = jax.lax.top_k(score, capacity)
+        keep.append(jnp.asarray(slots)[best])
+        out_dims += [d] * capacity
+    idx = jnp.concatenate(keep)
+    arrays = {k: getattr(contact, k)[idx] for k in ("geom1", "geom2", "dist", "pos", "frame",
+                                                     "includemargin", "friction", "solref",
+                                                     "solreffriction", "solimp", "active")}
+    return Contact(tuple(out_dims), **arrays)

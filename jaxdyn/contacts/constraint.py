@@ -160,10 +160,14 @@ def velocity_axes(model, Xw):
 
 def point_jacobians(model, axes, bodies, points):
     """``(Jp (n, 3, nv), Jr (n, 3, nv))``: the linear velocity of each world point ``points``
-    (n, 3) moving with body ``bodies[k]`` (static; -1: the world, zero) and its angular
-    velocity, per unit of MuJoCo's velocity coordinates (``velocity_axes``)."""
-    support = np.concatenate([tree.dof_support(model), np.zeros((model.nv, 1), bool)], 1)
-    mask = jnp.asarray(support[:, np.asarray(bodies, int)].T)  # (n, nv)
+    (n, 3) moving with body ``bodies[k]`` (static ints, or an int array; -1: the world, zero)
+    and its angular velocity, per unit of MuJoCo's velocity coordinates
+    (``velocity_axes``)."""
+    support = np.concatenate([tree.dof_support(model), np.zeros((model.nv, 1), bool)], 1).T
+    if isinstance(bodies, (list, tuple)):
+        mask = jnp.asarray(support[np.asarray(bodies, int)])  # (n, nv); -1 is the last row
+    else:
+        mask = jnp.asarray(support)[bodies]
     w, v = axes[:, :3], axes[:, 3:]  # (nv, 3)
     lin = v[None] + spatial.cross(w[None], points[:, None, :])  # (n, nv, 3)
     Jp = jnp.where(mask[:, :, None], lin, 0.0).transpose(0, 2, 1)
@@ -434,14 +438,14 @@ def _contact_rows(model, world, contact, axes, rows, dtype):
     if contact.count == 0:
         return []
     pyramidal = world.options.cone == "pyramidal"
-    bodies1 = [world.geoms.bodies[g] for g in contact.geom1]
-    bodies2 = [world.geoms.bodies[g] for g in contact.geom2]
+    body_of = jnp.asarray(np.asarray(world.geoms.bodies, np.int32))
+    bodies1, bodies2 = body_of[contact.geom1], body_of[contact.geom2]
     Jp1, Jr1 = point_jacobians(model, axes, bodies1, contact.pos)
     Jp2, Jr2 = point_jacobians(model, axes, bodies2, contact.pos)
     # (ncon, 6, nv): normal, tangent 1, tangent 2, spin, roll 1, roll 2 (geom 2 relative to 1)
     full = jnp.concatenate([contact.frame @ (Jp2 - Jp1), contact.frame @ (Jr2 - Jr1)], axis=1)
     inv = jnp.asarray(world.geom_invweight, dtype)
-    g1, g2 = np.asarray(contact.geom1), np.asarray(contact.geom2)
+    g1, g2 = contact.geom1, contact.geom2
     tran = inv[g1, 0] + inv[g2, 0]
     rotw = inv[g1, 1] + inv[g2, 1]
     layout = []
