@@ -12,7 +12,7 @@ size is unused (its vertices are its shape).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import jax
 import jax.numpy as jnp
@@ -36,20 +36,30 @@ class Meshes:
     """Convex meshes, padded to one vertex count: ``vert`` (nmesh, V, 3) in the mesh's geom
     frame, ``valid`` (nmesh, V) bool, ``neighbors`` (nmesh, V, K) int, the vertices scanned
     for further plane contacts after each vertex (``jaxdyn.collision.convex``; -1 padded),
-    and ``rbound`` (nmesh,) each mesh's bounding radius about its geom frame."""
+    and ``rbound`` (nmesh,) each mesh's bounding radius about its geom frame.
+
+    The convex hull's polygons, for the face clipping of MuJoCo's multi-contact convex
+    collider (``jaxdyn.collision.gjk``; None where not known): ``polygons`` (nmesh, P, M) int,
+    each polygon's vertices (indices into ``vert``, MuJoCo's ``mesh_polyvert`` order, -1
+    padded), ``polygon_normals`` (nmesh, P, 3) and ``vert_polygons`` (nmesh, V, D) int, the
+    polygons each vertex is on (``mesh_polymap``, -1 padded)."""
 
     vert: jax.Array
     valid: jax.Array
     neighbors: jax.Array
     rbound: jax.Array
+    polygons: jax.Array | None = None
+    polygon_normals: jax.Array | None = None
+    vert_polygons: jax.Array | None = None
 
     @property
     def count(self) -> int:
         return self.vert.shape[0]
 
 
-jax.tree_util.register_dataclass(Meshes, data_fields=["vert", "valid", "neighbors", "rbound"],
-                                 meta_fields=[])
+jax.tree_util.register_dataclass(
+    Meshes, data_fields=["vert", "valid", "neighbors", "rbound", "polygons", "polygon_normals",
+                         "vert_polygons"], meta_fields=[])
 
 
 @dataclass(frozen=True)
@@ -121,21 +131,38 @@ def check_geom_type(name: str, where: str) -> str:
     return name
 
 
-def pad_meshes(vertex_lists, neighbor_lists, rbounds, dtype) -> Meshes:
+def _pad_lists(lists, rows):
+    """(n, rows, width) int array of per-mesh lists of int lists, -1 padded."""
+    width = max(1, max((len(r) for ls in lists for r in ls), default=1))
+    out = -np.ones((len(lists), rows, width), np.int32)
+    for i, ls in enumerate(lists):
+        for j, r in enumerate(ls):
+            out[i, j, :len(r)] = r
+    return jnp.asarray(out)
+
+
+def pad_meshes(vertex_lists, neighbor_lists, rbounds, dtype, polygon_lists=None,
+               normal_lists=None, vert_polygon_lists=None) -> Meshes:
     """``Meshes`` from per-mesh vertex arrays (V_i, 3), neighbour lists (one list of ints
     per vertex) and bounding radii, padded: extra vertices repeat the first one (so supports
-    are unchanged) and are marked invalid."""
+    are unchanged) and are marked invalid. Optionally the hull polygons per mesh: vertex index
+    lists, normals (P_i, 3) and each vertex's polygon list (``Meshes``)."""
     vmax = max(len(v) for v in vertex_lists)
-    kmax = max(1, max((len(n) for ns in neighbor_lists for n in ns), default=1))
     vert = np.zeros((len(vertex_lists), vmax, 3))
     valid = np.zeros((len(vertex_lists), vmax), bool)
-    nbrs = -np.ones((len(vertex_lists), vmax, kmax), np.int32)
-    for i, (v, ns) in enumerate(zip(vertex_lists, neighbor_lists)):
+    for i, v in enumerate(vertex_lists):
         v = np.asarray(v, float).reshape(-1, 3)
         vert[i, :len(v)] = v
         vert[i, len(v):] = v[0]
         valid[i, :len(v)] = True
-        for j, n in enumerate(ns):
-            nbrs[i, j, :len(n)] = n
-    return Meshes(jnp.asarray(vert, dtype), jnp.asarray(valid), jnp.asarray(nbrs),
-                  jnp.asarray(np.asarray(rbounds, float), dtype))
+    meshes = Meshes(jnp.asarray(vert, dtype), jnp.asarray(valid), _pad_lists(neighbor_lists, vmax),
+                    jnp.asarray(np.asarray(rbounds, float), dtype))
+    if polygon_lists is None:
+        return meshes
+    pmax = max(1, max(len(p) for p in polygon_lists))
+    normals = np.zeros((len(polygon_lists), pmax, 3))
+    for i, n in enumerate(normal_lists):
+        normals[i, :len(n)] = np.asarray(n, float).reshape(-1, 3)
+    return replace(meshes, polygons=_pad_lists(polygon_lists, pmax),
+                   polygon_normals=jnp.asarray(normals, dtype),
+                   vert_polygons=_pad_lists(vert_polygon_lists, vmax))

@@ -15,8 +15,14 @@ holds the centre of mass, the mass and the rotational inertia as principal momen
 (``diaginertia``) with their axes (``quat``), computed here in float64: MuJoCo's own
 eigen-solver for ``fullinertia`` loses about 1e-14 relative, this path about 1e-15. Named
 frames become ``<site>``s. Numbers are written with ``repr`` (shortest round-trip form), so
-MuJoCo reads exactly the float64 values of the model. No geoms are written: the model has
-no contacts and renders empty.
+MuJoCo reads exactly the float64 values of the model. Without a ``world`` no geoms are
+written: the model has no contacts and renders empty. ``to_mjcf(model, world=world)`` also
+writes a ``jaxdyn.World``: its geoms, options, joint limits, friction loss, springs and the
+pairs MuJoCo would not derive itself (``_world_elements``); MuJoCo then computes the same
+contacts and constraint forces (for a world from ``world_from_urdf``: everything; for one
+from an MJCF scene whose jointless bodies jaxdyn folded into their parents, MuJoCo's
+``body_invweight0`` of the merged body replaces the folded body's own, which changes the
+impedance of its contacts).
 
 Massless bodies. MuJoCo refuses a moving body whose mass or any principal moment of inertia
 is below ``mjMINVAL`` (1e-15): "mass and inertia of moving bodies must be larger than

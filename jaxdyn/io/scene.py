@@ -129,10 +129,26 @@ def load_scene(path, dtype=None, *, ground=False, floating_base=None, self_colli
         raise ModelError(f"MuJoCo could not load {path}: {e}") from e
     model = _from_mujoco(mj_model, dtype, path, scene=True)
     world = world_from_mujoco(model, mj_model, source=path)
-    if ground is not False:
-        world = add_ground(model, world, 0.0 if ground is True else float(ground),
-                           where=f" in {path}")
+    height = _ground_height(ground)
+    if height is not None:
+        world = add_ground(model, world, height, where=f" in {path}")
     return model, world
+
+
+def _ground_height(ground) -> float | None:
+    """The height of the ground ``load_scene``'s ``ground`` asks for: None (False or None),
+    0 (True) or the number."""
+    if ground is None or ground is False:
+        return None
+    if ground is True:
+        return 0.0
+    try:
+        height = float(ground)
+    except (TypeError, ValueError):
+        raise TypeError(f"ground must be True, False or a height, got {ground!r}") from None
+    if not np.isfinite(height):
+        raise ValueError(f"ground height must be finite, got {ground!r}")
+    return height
 
 
 def _geom_placements(model: Model, mj_model, source: str):
@@ -159,22 +175,27 @@ def _geom_placements(model: Model, mj_model, source: str):
     return out
 
 
+def _span(data, adr, num, i):
+    """Entry i of a MuJoCo list array (``data[adr[i]:adr[i] + num[i]]``) as ints."""
+    return [int(x) for x in data[int(adr[i]):int(adr[i]) + int(num[i])]]
+
+
 def _meshes(mj_model, mesh_geoms):
-    """``Meshes`` of the mesh geoms (one entry per geom), as MuJoCo's collision sees them:
-    the vertices its support function searches and the ones it scans after the deepest
-    (``jaxdyn.collision.convex``)."""
+    """``Meshes`` fields of the mesh geoms (one entry per geom, ``pad_meshes``' arguments
+    after ``dtype``), as MuJoCo's collision sees them: the vertices its support function
+    searches, the ones it scans after the deepest (``jaxdyn.collision.convex``) and the convex
+    hull's polygons (``jaxdyn.collision.gjk``) on those vertices."""
     m = mj_model
-    verts, neighbors, rbounds = [], [], []
+    verts, neighbors, rbounds, polygons, normals, vert_polygons = [], [], [], [], [], []
     for g in mesh_geoms:
         mid = int(m.geom_dataid[g])
         adr, n = int(m.mesh_vertadr[mid]), int(m.mesh_vertnum[mid])
         all_vert = np.asarray(m.mesh_vert[adr:adr + n], float)
         gadr = int(m.mesh_graphadr[mid])
+        globalid = np.arange(n)  # the mesh vertex of each vertex kept
         if gadr < 0:  # no hull graph: exhaustive search, every vertex scanned
-            verts.append(all_vert)
             neighbors.append([list(range(n))] * n)
         elif n < 10:  # MuJoCo's exhaustive support (few vertices): one contact
-            verts.append(all_vert)
             neighbors.append([[] for _ in range(n)])
         else:
             graph = np.asarray(m.mesh_graph[gadr:], int)
@@ -182,7 +203,6 @@ def _meshes(mj_model, mesh_geoms):
             edgeadr = graph[2:2 + numvert]
             globalid = graph[2 + numvert:2 + 2 * numvert]
             edges = graph[2 + 2 * numvert:]
-            verts.append(all_vert[globalid])
             nb = []
             for i in range(numvert):
                 row, j = [], int(edgeadr[i])
@@ -191,8 +211,19 @@ def _meshes(mj_model, mesh_geoms):
                     j += 1
                 nb.append(row)
             neighbors.append(nb)
+        verts.append(all_vert[globalid])
         rbounds.append(float(m.geom_rbound[g]))
-    return verts, neighbors, rbounds
+
+        # hull polygons, on the vertices kept (polygons only use hull vertices)
+        local = {int(v): i for i, v in enumerate(globalid)}
+        padr, pnum = int(m.mesh_polyadr[mid]), int(m.mesh_polynum[mid])
+        polygons.append([[local.get(v, -1) for v in _span(m.mesh_polyvert, m.mesh_polyvertadr,
+                                                          m.mesh_polyvertnum, p)]
+                         for p in range(padr, padr + pnum)])
+        normals.append(np.asarray(m.mesh_polynormal[padr:padr + pnum], float))
+        vert_polygons.append([_span(m.mesh_polymap, m.mesh_polymapadr, m.mesh_polymapnum,
+                                    adr + int(v)) for v in globalid])
+    return verts, neighbors, rbounds, polygons, normals, vert_polygons
 
 
 def _ordered_pairs(raw, types, names, who: str):
@@ -311,7 +342,8 @@ def world_from_mujoco(model: Model, mj_model, *, source: str | None = None,
     mesh_geoms = [g for g in range(m.ngeom) if types[g] == "mesh"]
     meshes = None
     if mesh_geoms:
-        meshes = pad_meshes(*_meshes(m, mesh_geoms), dtype)
+        verts, neighbors, rbounds, *polygons = _meshes(m, mesh_geoms)
+        meshes = pad_meshes(verts, neighbors, rbounds, dtype, *polygons)
     meshes_of = tuple(mesh_geoms.index(g) if g in mesh_geoms else -1 for g in range(m.ngeom))
     geoms = Geoms(
         names=tuple(names), types=tuple(types), bodies=tuple(p[0] for p in place),
@@ -464,7 +496,7 @@ def add_ground(model: Model, world: World, height: float = 0.0, *, friction=None
     raw = [(g1, g2, -1) for g1, g2 in tree_pairs(model.parents, new, among=[g])]
     added = _ordered_pairs(raw, new.types, new.names, f"add_ground{where}")
     pp = world.pairs
-    pairs = pp.__class__(
+    pairs = Pairs(
         geom1=pp.geom1 + tuple(p[0] for p in added), geom2=pp.geom2 + tuple(p[1] for p in added),
         explicit=pp.explicit + (-1,) * len(added), condim=pp.condim, friction=pp.friction,
         solref=pp.solref, solreffriction=pp.solreffriction, solimp=pp.solimp,
@@ -511,8 +543,9 @@ def world_from_urdf(model: Model, path, *, ground=False, self_collisions: bool =
     _check_urdf_model(model, robot, path)
 
     rows = []
-    if ground is not False:
-        rows.append(_ground_geom(0.0 if ground is True else float(ground), friction))
+    height = _ground_height(ground)
+    if height is not None:
+        rows.append(_ground_geom(height, friction))
     robot_rows = _collision_geoms(model, robot, path, missing_meshes, package_dirs)
     fr = _default_friction(friction)
     taken = {r["name"] for r in rows}
@@ -534,9 +567,17 @@ def world_from_urdf(model: Model, path, *, ground=False, self_collisions: bool =
                          and np.isfinite(upper[b])) for b in range(nb))
     floss = np.zeros(nv)
     for j in robot.joints:
-        f = j.dynamics.friction if j.dynamics is not None else None
-        if f and j.type != "fixed":
-            floss[model.v_offsets[model.joint_index(j.name)]] = float(f)
+        text = j.dynamics.friction if j.dynamics is not None else None
+        if text is None or j.type == "fixed":
+            continue
+        try:
+            f = float(text)
+        except (TypeError, ValueError):
+            f = np.nan
+        if not (np.isfinite(f) and f >= 0):
+            raise ModelError(f"joint {j.name!r} of {path}: <dynamics friction={text!r}> must be "
+                             "a finite number >= 0 (MuJoCo's frictionloss)")
+        floss[model.v_offsets[model.joint_index(j.name)]] = f
     w = invweights(model)
     arr = lambda x: jnp.asarray(np.asarray(x, float), dtype)
     ref, imp = np.asarray(DEFAULT_SOLREF, float), np.asarray(DEFAULT_SOLIMP, float)
@@ -549,8 +590,14 @@ def world_from_urdf(model: Model, path, *, ground=False, self_collisions: bool =
         stiffness=arr(np.zeros(nb)), springref=arr(np.zeros(nb)),
         geom_invweight=arr(w.of_geoms(geoms.bodies)), dof_invweight=arr(w.dof),
         meaninertia=arr(w.meaninertia),
-        options=Options(timestep=arr(0.002), impratio=arr(1.0), tolerance=arr(1e-8),
-                        ls_tolerance=arr(0.01)))
+        options=_default_options(arr))
+
+
+def _default_options(arr) -> Options:
+    """``Options()`` (MuJoCo's defaults) with its numbers as arrays (``arr``)."""
+    o = Options()
+    return o.replace(timestep=arr(o.timestep), impratio=arr(o.impratio),
+                     tolerance=arr(o.tolerance), ls_tolerance=arr(o.ls_tolerance))
 
 
 _SHAPES = ("box", "cylinder", "sphere", "mesh")
@@ -654,7 +701,8 @@ def _collision_geoms(model: Model, robot, path: str, missing_meshes: str,
                 vert, neighbors, rbound, centroid = _hull(file, g.mesh.scale, who)
                 mesh = (vert, neighbors, rbound)
                 X = (X[0], X[1] + X[0] @ centroid)
-            if min(size[:{"sphere": 1, "cylinder": 2}.get(kind, 3)]) <= 0 and kind != "mesh":
+            used = {"sphere": 1, "cylinder": 2, "box": 3, "mesh": 0}[kind]  # sizes that matter
+            if used and min(size[:used]) <= 0:
                 raise ModelError(f"{who}: the <{kind}> collision has a size <= 0: {size}")
             rows.append(dict(name=name, type=kind, body=body, size=size, rot=X[0], pos=X[1],
                              mesh=mesh))
