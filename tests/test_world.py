@@ -166,6 +166,14 @@ def test_arm_at_its_joint_limits_with_friction_loss_and_springs():
     assert qpos[-1, 0] > 0.49 and qpos[-1, 2] > 0.28  # at j1's limit, j3 within its margin
 
 
+def test_equality_constraints_follow_mj_step():
+    """A closed chain (connect by sites), welds (bodies with a torque scale, one inactive by
+    sites, one to the world) and a polynomial joint coupling."""
+    p1, v1, p, v, _ = _rollout_error(S.EQUALITY, 300)
+    assert p1 < 1e-8 and v1 < 1e-8
+    assert p < 1e-6 and v < 1e-6, (p, v)
+
+
 def test_explicit_damping_and_rk4_follow_mujoco():
     """MuJoCo's Euler without implicit damping, and its RK4, on the arm."""
     qfrc = np.array([3.0, -2.0, 1.5])

@@ -214,3 +214,53 @@ def mj_forward_at(mj_model, qpos, qvel, qfrc=None):
                      excluded=bool(c.exclude))
                 for c in d.contact]
     return d.qacc.copy(), contacts, d.efc_force.copy(), d.efc_type.copy()
+
+#: Equality constraints: a 2-link pendulum whose tip is connected to the world (a closed
+#: chain), two free bodies welded (one weld with a torque scale, one by sites), and a joint
+#: coupling by a polynomial.
+EQUALITY = """
+<mujoco model="equality">
+  <compiler angle="radian"/>
+  <option timestep="0.002"/>
+  <worldbody>
+    <body name="a1" pos="0 0 1">
+      <joint name="h1" type="hinge" axis="0 1 0" damping="0.01"/>
+      <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.02" contype="0" conaffinity="0"/>
+      <body name="a2" pos="0.3 0 0">
+        <joint name="h2" type="hinge" axis="0 1 0"/>
+        <geom type="capsule" fromto="0 0 0 0 0 -0.3" size="0.02" contype="0" conaffinity="0"/>
+        <site name="tip" pos="0 0 -0.3"/>
+      </body>
+    </body>
+    <body name="p1" pos="1 0 1">
+      <joint name="k1" type="hinge" axis="1 0 0"/>
+      <geom type="box" size="0.05 0.05 0.2" pos="0 0 -0.2" contype="0" conaffinity="0"/>
+    </body>
+    <body name="p2" pos="1.3 0 1">
+      <joint name="k2" type="hinge" axis="1 0 0"/>
+      <geom type="box" size="0.05 0.05 0.2" pos="0 0 -0.2" contype="0" conaffinity="0"/>
+    </body>
+    <body name="f1" pos="0 1 1" euler="0.1 0.2 0.3">
+      <freejoint/>
+      <geom type="box" size="0.1 0.05 0.03" contype="0" conaffinity="0"/>
+      <site name="s1" pos="0.1 0 0" euler="0.3 0 0"/>
+    </body>
+    <body name="f2" pos="0.25 1 1.05">
+      <freejoint/>
+      <geom type="sphere" size="0.05" contype="0" conaffinity="0"/>
+      <site name="s2" pos="-0.05 0 0"/>
+    </body>
+    <body name="f3" pos="0 1.5 1">
+      <freejoint/>
+      <geom type="sphere" size="0.05" contype="0" conaffinity="0"/>
+    </body>
+    <site name="anchor" pos="0.3 0 0.7"/>
+  </worldbody>
+  <equality>
+    <connect name="closure" site1="tip" site2="anchor"/>
+    <joint name="coupling" joint1="k2" joint2="k1" polycoef="0.1 0.8 0.3 0 0"/>
+    <weld name="glue" body1="f1" body2="f2" torquescale="0.5"/>
+    <weld name="sites" site1="s1" site2="s2" active="false"/>
+    <weld name="hold" body1="f3" solref="0.05 1"/>
+  </equality>
+</mujoco>"""

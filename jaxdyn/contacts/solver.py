@@ -16,9 +16,9 @@ the cones' blocks) of the rows in their quadratic state, a Cholesky factor and a
 ``-H^-1 grad``, with an exact line search (Newton steps on the slope, kept inside a bracket).
 It stops when the scaled improvement, gradient or Newton decrement ``1/2 grad^T H^-1 grad``
 (``scale = 1 / (meaninertia max(1, nv))``) falls below ``tolerance``, after at most
-``iterations`` steps (``tolerance = 0``: until a step no longer lowers the cost); under
-``jax.vmap`` every state runs until the last one has converged (``lax.while_loop``), each
-keeping its own result.
+``iterations`` steps, or when a step no longer lowers the cost (with ``tolerance = 0``: at
+convergence to rounding); under ``jax.vmap`` every state runs until the last one has
+converged (``lax.while_loop``), each keeping its own result.
 """
 
 from __future__ import annotations
@@ -249,9 +249,14 @@ def solve(c: Constraints, M, qacc_smooth, *, tolerance, ls_tolerance, meaninerti
         a_new = a + alpha * search
         new = evaluate(a_new)
         improvement = scale * (cost - new[-1])
-        gradient = scale * jnp.sqrt(jnp.dot(new[-2], new[-2]))
-        done = ((improvement > 0) & (improvement < tol)) | (gradient < tol) | (alpha == 0)
-        return k + jnp.where(converged, 0, 1), a_new, new, gradient, done
+        # a step that does not lower the cost: converged to rounding (kept out)
+        lower = new[-1] < cost
+        new = jax.tree_util.tree_map(lambda x, y: jnp.where(lower, x, y), new, state[2])
+        a_new = jnp.where(lower, a_new, a)
+        gradient = jnp.where(lower, scale * jnp.sqrt(jnp.dot(new[-2], new[-2])), gradient)
+        done = (((improvement > 0) & (improvement < tol)) | (gradient < tol) | (alpha == 0)
+                | ~lower)
+        return k + jnp.where(converged | ~lower, 0, 1), a_new, new, gradient, done
 
     first = evaluate(a0)
     gradient = scale * jnp.sqrt(jnp.dot(first[-2], first[-2]))

@@ -68,6 +68,7 @@ from ..collision.geoms import (
     Geoms,
     pad_meshes,
 )
+from ..contacts.constraint import Equalities
 from ..joint_types import FREE, joint_type
 from ..model import Model, ModelError
 from ..world import Options, Pairs, World
@@ -151,28 +152,96 @@ def _ground_height(ground) -> float | None:
     return height
 
 
-def _geom_placements(model: Model, mj_model, source: str):
-    """Per MuJoCo geom: (jaxdyn body index or -1, R (3, 3), p (3,)) of the geom in that body's
-    frame, from the tree ``from_mujoco`` built."""
+def _placer(model: Model, mj_model, source: str):
+    """``place(b, X)``: a pose ``X = (R, p)`` in MuJoCo body ``b``'s frame as ``(jaxdyn body
+    index or -1, R, p)`` in that jaxdyn body's frame, from the tree ``from_mujoco`` built."""
     tree = _MujocoTree(mj_model, source)
     for b in range(1, mj_model.nbody):
         tree.add_body(b)
-    m = mj_model
-    out = []
-    for g in range(m.ngeom):
-        b = int(m.geom_bodyid[g])
-        X_bg = (quat_to_rotation(m.geom_quat[g]), np.array(m.geom_pos[g], float))
+
+    def place(b: int, X):
         if b == 0:
-            out.append((-1, *X_bg))
-            continue
-        X = _compose(tree.residual[b], X_bg)  # in the frame of the builder body attach[b]
+            return (-1, *X)
+        X = _compose(tree.residual[b], X)  # in the frame of the builder body attach[b]
         k = model.frame_index(tree.attach[b])
-        body = model.frame_bodies[k]
         X_body_attach = (np.asarray(model.frame_rotation[k], float),
                          np.asarray(model.frame_translation[k], float))
-        X = _compose(X_body_attach, X)
-        out.append((body, *X))
-    return out
+        return (model.frame_bodies[k], *_compose(X_body_attach, X))
+
+    return place
+
+
+def _geom_placements(model: Model, mj_model, source: str):
+    """Per MuJoCo geom: (jaxdyn body index or -1, R (3, 3), p (3,)) of the geom in that body's
+    frame."""
+    place = _placer(model, mj_model, source)
+    m = mj_model
+    return [place(int(m.geom_bodyid[g]), (quat_to_rotation(m.geom_quat[g]),
+                                          np.array(m.geom_pos[g], float)))
+            for g in range(m.ngeom)]
+
+
+def _equalities(model: Model, mj_model, source: str, dtype) -> Equalities | None:
+    """MuJoCo's connect, weld and joint equalities as ``Equalities`` (others are warned about
+    and left out by ``_warn_unread``); None if there are none."""
+    import mujoco
+
+    m = mj_model
+    Eq, Obj = mujoco.mjtEq, mujoco.mjtObj
+    kinds = {int(Eq.mjEQ_CONNECT): "connect", int(Eq.mjEQ_WELD): "weld",
+             int(Eq.mjEQ_JOINT): "joint"}
+    place = _placer(model, m, source)
+    eye, zero = np.eye(3), np.zeros(3)
+    rows = []
+    for e in range(m.neq):
+        kind = kinds.get(int(m.eq_type[e]))
+        if kind is None:
+            continue
+        data = np.asarray(m.eq_data[e], float)
+        o1, o2 = int(m.eq_obj1id[e]), int(m.eq_obj2id[e])
+        row = dict(name=mujoco.mj_id2name(m, Obj.mjOBJ_EQUALITY, e) or f"equality{e}",
+                   kind=kind, body1=-1, body2=-1, joint1=-1, joint2=-1, anchor1=zero,
+                   anchor2=zero, frame1=eye, frame2=eye, torquescale=1.0, polycoef=np.zeros(5),
+                   ref1=0.0, ref2=0.0, invweight1=np.zeros(2), invweight2=np.zeros(2))
+        if kind == "joint":
+            row.update(joint1=model.joint_index(joint_name(m, o1)), polycoef=data[:5],
+                       ref1=float(m.qpos0[int(m.jnt_qposadr[o1])]))
+            if o2 >= 0:
+                row.update(joint2=model.joint_index(joint_name(m, o2)),
+                           ref2=float(m.qpos0[int(m.jnt_qposadr[o2])]))
+        else:
+            if int(m.eq_objtype[e]) == int(Obj.mjOBJ_SITE):
+                b1, b2 = int(m.site_bodyid[o1]), int(m.site_bodyid[o2])
+                X1 = (quat_to_rotation(m.site_quat[o1]), np.array(m.site_pos[o1], float))
+                X2 = (quat_to_rotation(m.site_quat[o2]), np.array(m.site_pos[o2], float))
+            elif kind == "connect":  # anchors in each body's frame
+                b1, b2 = o1, o2
+                X1, X2 = (eye, data[0:3]), (eye, data[3:6])
+            else:  # weld: body 1's anchor is data[3:6], body 2's data[0:3]; relpose on side 1
+                b1, b2 = o1, o2
+                X1 = (quat_to_rotation(data[6:10]), data[3:6])
+                X2 = (eye, data[0:3])
+            j1, R1, p1 = place(b1, X1)
+            j2, R2, p2 = place(b2, X2)
+            row.update(body1=j1, body2=j2, anchor1=p1, anchor2=p2, frame1=R1, frame2=R2,
+                       torquescale=float(data[10]) if kind == "weld" else 1.0,
+                       invweight1=np.asarray(m.body_invweight0[b1], float),
+                       invweight2=np.asarray(m.body_invweight0[b2], float))
+        row.update(solref=np.asarray(m.eq_solref[e], float),
+                   solimp=np.asarray(m.eq_solimp[e], float), active=bool(m.eq_active0[e]))
+        rows.append(row)
+    if not rows:
+        return None
+    arr = lambda k: jnp.asarray(np.asarray([r[k] for r in rows], float), dtype)
+    static = lambda k: tuple(r[k] for r in rows)
+    return Equalities(
+        names=static("name"), kinds=static("kind"), body1=static("body1"),
+        body2=static("body2"), joint1=static("joint1"), joint2=static("joint2"),
+        anchor1=arr("anchor1"), anchor2=arr("anchor2"), frame1=arr("frame1"),
+        frame2=arr("frame2"), torquescale=arr("torquescale"), polycoef=arr("polycoef"),
+        ref1=arr("ref1"), ref2=arr("ref2"), solref=arr("solref"), solimp=arr("solimp"),
+        invweight1=arr("invweight1"), invweight2=arr("invweight2"),
+        active=jnp.asarray([r["active"] for r in rows]))
 
 
 def _span(data, adr, num, i):
@@ -410,7 +479,8 @@ def world_from_mujoco(model: Model, mj_model, *, source: str | None = None,
         stiffness=arr(stiffness), springref=arr(springref),
         geom_invweight=arr(np.asarray(m.body_invweight0)[geom_body].reshape(m.ngeom, 2)),
         dof_invweight=arr(np.asarray(m.dof_invweight0)[v_index]),
-        meaninertia=arr(m.stat.meaninertia), options=options)
+        meaninertia=arr(m.stat.meaninertia),
+        equalities=_equalities(model, m, source or "an MjModel", dtype), options=options)
 
 
 def _default_friction(friction):
@@ -792,8 +862,12 @@ def _warn_unread(m, where: str) -> None:
     dropped = []
     if m.ntendon:
         dropped.append(f"{m.ntendon} tendon(s)")
-    if m.neq:
-        dropped.append(f"{m.neq} equality constraint(s)")
+    other = [e for e in range(m.neq) if int(m.eq_type[e]) not in (
+        int(mujoco.mjtEq.mjEQ_CONNECT), int(mujoco.mjtEq.mjEQ_WELD), int(mujoco.mjtEq.mjEQ_JOINT))]
+    if other:
+        dropped.append(f"{len(other)} equality constraint(s) other than connect, weld and "
+                       f"joint (" + ", ".join(mujoco.mjtEq(int(m.eq_type[e])).name
+                                             for e in other) + ")")
     unsupported = sorted({GEOM_TYPES[int(t)] if int(t) < len(GEOM_TYPES) else "sdf"
                           for t, c, a in zip(m.geom_type, m.geom_contype, m.geom_conaffinity)
                           if (c or a) and int(t) in (1, 4) or int(t) >= 8})
