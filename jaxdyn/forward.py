@@ -80,8 +80,11 @@ def passive_forces(model: Model, world: World, q, qd):
     return tau
 
 
-def forward_in_world(model: Model, world: World, q, qd, tau, dt, f_ext=None) -> WorldForward:
-    """``world_forward`` without the checks (``q``, ``qd``, ``tau`` of the model's dtype)."""
+def forward_in_world(model: Model, world: World, q, qd, tau, dt, f_ext=None,
+                     qacc_warmstart=None) -> WorldForward:
+    """``world_forward`` without the checks (``q``, ``qd``, ``tau`` of the model's dtype);
+    ``qacc_warmstart`` (nv,): a start for the solve in MuJoCo's coordinates (a previous
+    ``qacc``)."""
     dtype = q.dtype
     a0 = forward_dynamics(model, q, qd, tau + passive_forces(model, world, q, qd), f_ext)
     M = mass_matrix(model, q)
@@ -96,7 +99,7 @@ def forward_in_world(model: Model, world: World, q, qd, tau, dt, f_ext=None) -> 
     opts = world.options
     sol = solve(rows, M_u, a0_u, tolerance=opts.tolerance, ls_tolerance=opts.ls_tolerance,
                 meaninertia=world.meaninertia, iterations=opts.iterations,
-                ls_iterations=opts.ls_iterations)
+                ls_iterations=opts.ls_iterations, qacc_start=qacc_warmstart)
     qdd = body_acceleration(model, q, qd, sol.qacc)
     qfrc = W.T @ (rows.J.T @ sol.force) if rows.count else jnp.zeros(model.nv, dtype)
     return WorldForward(qdd, sol.qacc, contact, rows, sol.force, qfrc, sol.iterations,

@@ -77,41 +77,49 @@ def _check_method(method: str):
         raise ValueError(f"unknown integration method {method!r}; expected one of {METHODS}")
 
 
-def _qdd(model: Model, q, qd, tau, f_ext, contacts=None, dt=None):
-    """Accelerations under ``tau`` and the passive damping ``-damping * qd`` (and the active
-    contacts of ``contacts``, if given: rigid ``Contacts``, or a ``World``'s soft constraints,
-    MuJoCo's ``mj_forward`` for a step ``dt``)."""
+def _qdd(model: Model, q, qd, tau, f_ext, contacts=None, dt=None, warm=None):
+    """``(qdd, qacc)``: accelerations under ``tau`` and the passive damping ``-damping * qd``
+    (and the active contacts of ``contacts``, if given: rigid ``Contacts``, or a ``World``'s
+    soft constraints, MuJoCo's ``mj_forward`` for a step ``dt``, its solve started from
+    ``warm``); ``qacc`` the world's solution in MuJoCo's coordinates (None without a
+    world), the next step's warm start."""
     if isinstance(contacts, World):
-        return forward_in_world(model, contacts, q, qd, tau, dt, f_ext).qdd
+        out = forward_in_world(model, contacts, q, qd, tau, dt, f_ext, warm)
+        return out.qdd, out.qacc
     if contacts is not None:
-        return constrained_forward_dynamics(model, q, qd, tau - model.damping * qd, contacts)[0]
-    return forward_dynamics(model, q, qd, tau - model.damping * qd, f_ext)
+        return constrained_forward_dynamics(model, q, qd, tau - model.damping * qd,
+                                            contacts)[0], None
+    return forward_dynamics(model, q, qd, tau - model.damping * qd, f_ext), None
 
 
-def _semi_implicit_euler(model, q, qd, tau, dt, f_ext, contacts=None, implicit_damping=True):
+def _semi_implicit_euler(model, q, qd, tau, dt, f_ext, contacts=None, implicit_damping=True,
+                         warm=None):
     # a: d/dt of the world velocity, in the step's body coordinates (T^-1 of it)
+    warm_next = None
     if implicit_damping and isinstance(contacts, Contacts):
         # the constrained accelerations of the implicitly damped inertia M + dt D: the free
         # ones of M + dt D (as below, in q's own coordinates), then the contacts' forces
         M = mass_matrix(model, q)
         M_damped = M + dt * jnp.diag(model.damping.astype(M.dtype))
-        free = linalg.spd_solve(M_damped, M @ _qdd(model, q, qd, tau, f_ext))
+        free = linalg.spd_solve(M_damped, M @ _qdd(model, q, qd, tau, f_ext)[0])
         qdd = constrain(model, q, qd, free, M_damped, contacts)[0]
         a = body_velocity(model, q, world_acceleration(model, q, qd, qdd))
         implicit_damping = False
     else:
-        a = body_velocity(model, q, world_acceleration(
-            model, q, qd, _qdd(model, q, qd, tau, f_ext, contacts, dt)))
+        qdd, warm_next = _qdd(model, q, qd, tau, f_ext, contacts, dt, warm)
+        a = body_velocity(model, q, world_acceleration(model, q, qd, qdd))
     if implicit_damping:  # (M + dt D) a_implicit = M a_explicit (MuJoCo's Euler)
         M = mass_matrix(model, q)
         a = linalg.spd_solve(M + dt * jnp.diag(model.damping.astype(M.dtype)), M @ a)
     w = world_velocity(model, q, qd) + dt * world_velocity(model, q, a)
     q_next = integrate_configuration(model, q, body_velocity(model, q, w), dt)
-    return q_next, body_velocity(model, q_next, w)
+    return q_next, body_velocity(model, q_next, w), warm_next
 
 
-def _semi_implicit_euler_explicit_damping(model, q, qd, tau, dt, f_ext, contacts=None):
-    return _semi_implicit_euler(model, q, qd, tau, dt, f_ext, contacts, implicit_damping=False)
+def _semi_implicit_euler_explicit_damping(model, q, qd, tau, dt, f_ext, contacts=None,
+                                          warm=None):
+    return _semi_implicit_euler(model, q, qd, tau, dt, f_ext, contacts, implicit_damping=False,
+                                warm=warm)
 
 
 def _rotation_joints(model: Model):
@@ -139,11 +147,13 @@ def _algebra_rates(model: Model, theta, w):
     return w
 
 
-def _rk4(model, q, qd, tau, dt, f_ext, contacts=None):
+def _rk4(model, q, qd, tau, dt, f_ext, contacts=None, warm=None):
     """Runge-Kutta-Munthe-Kaas RK4: stage i sits at ``q (+) theta_i`` with ``theta_i = dt sum_j
-    a_ij k_j`` in the Lie algebra of each joint, ``k_j`` the stage rates."""
+    a_ij k_j`` in the Lie algebra of each joint, ``k_j`` the stage rates. A world's solves
+    start from the previous stage's; the first stage's is the next step's warm start."""
     w0 = world_velocity(model, q, qd)
     rates, accelerations = [], []  # k_i (algebra rates) and d/dt of the world velocity
+    warm_next = None
     for a in _RK4_A:
         theta = dt * sum(aj * kj for aj, kj in zip(a, rates)) if a else jnp.zeros_like(w0)
         if a:
@@ -153,13 +163,13 @@ def _rk4(model, q, qd, tau, dt, f_ext, contacts=None):
             q_i, w_i = q, w0
         qd_i = body_velocity(model, q_i, w_i)
         rates.append(_algebra_rates(model, theta, w_i))
-        accelerations.append(world_acceleration(model, q_i, qd_i,
-                                                 _qdd(model, q_i, qd_i, tau, f_ext,
-                                                      contacts, dt)))
+        qdd_i, warm = _qdd(model, q_i, qd_i, tau, f_ext, contacts, dt, warm)
+        warm_next = warm if warm_next is None else warm_next
+        accelerations.append(world_acceleration(model, q_i, qd_i, qdd_i))
     k_mean = sum(b * k for b, k in zip(_RK4_B, rates))
     wdot_mean = sum(b * acc for b, acc in zip(_RK4_B, accelerations))
     q_next = integrate_configuration(model, q, body_velocity(model, q, k_mean), dt)
-    return q_next, body_velocity(model, q_next, w0 + dt * wdot_mean)
+    return q_next, body_velocity(model, q_next, w0 + dt * wdot_mean), warm_next
 
 
 _STEPPERS = {SEMI_IMPLICIT_EULER: _semi_implicit_euler,
@@ -191,7 +201,7 @@ def step(model: Model, q, qd, tau, dt, method: str = SEMI_IMPLICIT_EULER, f_ext=
     _check_method(method)
     held = _held(model, f_ext, contacts, world)
     q, qd, tau = check_state(model, q=q, qd=qd, tau=tau)
-    return _STEPPERS[method](model, q, qd, tau, jnp.asarray(dt, model.dtype), f_ext, held)
+    return _STEPPERS[method](model, q, qd, tau, jnp.asarray(dt, model.dtype), f_ext, held)[:2]
 
 
 def _held(model, f_ext, contacts, world):
@@ -206,10 +216,10 @@ def _held(model, f_ext, contacts, world):
     return contacts
 
 
-@functools.partial(jax.jit, static_argnames=("method", "remat"))
+@functools.partial(jax.jit, static_argnames=("method", "remat", "controller"))
 @compute.scoped
 def rollout(model: Model, q0, qd0, taus, dt, method: str = SEMI_IMPLICIT_EULER, f_ext=None,
-            remat: bool = False, contacts=None, schedule=None, world=None):
+            remat: bool = False, contacts=None, schedule=None, world=None, controller=None):
     """Simulate ``T`` steps from ``(q0, qd0)`` under the torque sequence ``taus`` (a
     ``lax.scan`` of ``step``).
 
@@ -227,17 +237,23 @@ def rollout(model: Model, q0, qd0, taus, dt, method: str = SEMI_IMPLICIT_EULER, 
             ``contacts.active`` throughout). A contact that becomes active at a step first
             stops its velocity by an impact (``impulse_dynamics``, restitution 0), as
             contact-implicit schedules need.
-        world: optional ``jaxdyn.World``: every step is MuJoCo's (see ``step``).
+        world: optional ``jaxdyn.World``: every step is MuJoCo's (see ``step``); each step's
+            constraint solve starts from the previous one's solution (MuJoCo's warm start).
+        controller: optional feedback ``tau = controller(q, qd, u)`` (a function, static:
+            pass the same object to reuse the compiled rollout), applied at every step with
+            ``u = taus[k]``, which may then have any per-step shape (T, ...): targets of a
+            PD controller, a policy's inputs.
     Returns:
         (q (T + 1, nq), qd (T + 1, nv)): the initial state, then the state after each step.
     """
     _check_method(method)
     q0, qd0 = check_state(model, q=q0, qd=qd0)
     taus = jnp.asarray(taus)
-    if taus.ndim != 2 or taus.shape[1] != model.nv:
+    if controller is None and (taus.ndim != 2 or taus.shape[1] != model.nv):
         raise ValueError(f"`taus` must have shape (T, {model.nv}) (steps, the model's nv), got "
                          f"shape {tuple(taus.shape)}")
-    taus = taus.astype(model.dtype)
+    if controller is None:
+        taus = taus.astype(model.dtype)
     per_step = f_ext is not None and jnp.ndim(f_ext) == 3
     if f_ext is not None:
         expected = (taus.shape[0], model.nbodies, 6) if per_step else (model.nbodies, 6)
@@ -258,19 +274,23 @@ def rollout(model: Model, q0, qd0, taus, dt, method: str = SEMI_IMPLICIT_EULER, 
     stepper = _STEPPERS[method]
 
     def body(carry, inputs):
-        q, qd, before = carry
+        q, qd, before, warm = carry
         tau, f, now = inputs
         now_held = held
         if schedule is not None:
             qd = impulse_dynamics(model, q, qd, contacts.replace(active=now & ~before))[0]
             now_held, before = contacts.replace(active=now), now
-        q, qd = stepper(model, q, qd, tau, dt, f if per_step else f_ext, now_held)
-        return (q, qd, before), (q, qd)
+        if controller is not None:
+            tau = jnp.asarray(controller(q, qd, tau), model.dtype)
+        q, qd, warm = stepper(model, q, qd, tau, dt, f if per_step else f_ext, now_held,
+                              warm=warm)
+        return (q, qd, before, warm), (q, qd)
 
     if remat:
         body = jax.checkpoint(body)
     start = None if contacts is None else jnp.asarray(contacts.active, bool)
-    _, (qs, qds) = jax.lax.scan(body, (q0, qd0, start),
+    warm0 = jnp.zeros(model.nv, model.dtype) if world is not None else None  # mjData's
+    _, (qs, qds) = jax.lax.scan(body, (q0, qd0, start, warm0),
                                 (taus, f_ext if per_step else None, schedule))
     return jnp.concatenate([q0[None], qs]), jnp.concatenate([qd0[None], qds])
 

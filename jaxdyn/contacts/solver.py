@@ -208,11 +208,12 @@ def solve(c: Constraints, M, qacc_smooth, *, tolerance, ls_tolerance, meaninerti
           iterations: int = 100, ls_iterations: int = 50, qacc_start=None) -> Solution:
     """MuJoCo's Newton solve (module notes) of the rows ``c`` for the inertia ``M`` (nv, nv)
     and unconstrained accelerations ``qacc_smooth`` (nv,), both in MuJoCo's velocity
-    coordinates, from ``qacc_start`` (default ``qacc_smooth``)."""
+    coordinates, from ``qacc_smooth`` or, where given and of lower cost, ``qacc_start`` (MuJoCo's
+    ``qacc_warmstart``: the previous step's solution)."""
     dtype = M.dtype
     nv = M.shape[0]
     a_s = qacc_smooth
-    a0 = a_s if qacc_start is None else qacc_start
+    a0 = a_s
     if c.count == 0:
         zero = jnp.zeros((), dtype)
         return Solution(a_s, jnp.zeros((0,), dtype), jnp.zeros((), jnp.int32), zero, zero)
@@ -259,6 +260,11 @@ def solve(c: Constraints, M, qacc_smooth, *, tolerance, ls_tolerance, meaninerti
         return k + jnp.where(converged | ~lower, 0, 1), a_new, new, gradient, done
 
     first = evaluate(a0)
+    if qacc_start is not None:  # warm start where it is the better start (mj_fwdConstraint)
+        warm = evaluate(qacc_start)
+        better = warm[-1] < first[-1]
+        first = jax.tree_util.tree_map(lambda x, y: jnp.where(better, x, y), warm, first)
+        a0 = jnp.where(better, qacc_start, a0)
     gradient = scale * jnp.sqrt(jnp.dot(first[-2], first[-2]))
     start = (jnp.zeros((), jnp.int32), a0, first, gradient, gradient < tol)
     k, a, (_, force, _, _, _, cost), gradient, _ = jax.lax.while_loop(cond, body, start)
