@@ -86,10 +86,10 @@ def load_scene(path, dtype=None, *, ground=False, floating_base=None, self_colli
                **kwargs):
     """A robot and its world, ``(Model, World)``, from an MJCF file (compiled by MuJoCo,
     ``world_from_mujoco``) or a URDF file (``load_urdf`` and ``world_from_urdf``), by the
-    file's extension (``.urdf``: URDF).
+    file's extension (``.urdf``: URDF), or from a compiled ``mujoco.MjModel``.
 
     Args:
-        path: the ``.xml``/``.mjcf`` or ``.urdf`` file.
+        path: the ``.xml``/``.mjcf`` or ``.urdf`` file, or an ``MjModel``.
         dtype: float dtype of the model and world arrays.
         ground: add a world plane named ``"ground"`` at height 0 (True) or at this height (a
             float), with MuJoCo's default contact parameters (``add_ground``).
@@ -102,10 +102,11 @@ def load_scene(path, dtype=None, *, ground=False, floating_base=None, self_colli
             jaxdyn cannot represent (names it).
         TypeError: a keyword argument that does not apply to this kind of file.
     """
-    path = os.fspath(path)
-    if not os.path.isfile(path):
+    mj_model = path if hasattr(path, "nbody") and hasattr(path, "opt") else None
+    path = "an MjModel" if mj_model is not None else os.fspath(path)
+    if mj_model is None and not os.path.isfile(path):
         raise ModelError(f"scene file not found: {path}")
-    if os.path.splitext(path)[1].lower() == ".urdf":
+    if mj_model is None and os.path.splitext(path)[1].lower() == ".urdf":
         from .urdf import load_urdf
 
         unknown = sorted(set(kwargs) - set(_URDF_MODEL_KWARGS) - set(_URDF_WORLD_KWARGS))
@@ -122,12 +123,13 @@ def load_scene(path, dtype=None, *, ground=False, floating_base=None, self_colli
             "self_collisions"] * (self_collisions is not True)
         raise TypeError(f"load_scene({path!r}): {given} apply to URDF files only; an MJCF "
                         "scene's joints and collision bitmasks are its own")
-    import mujoco
+    if mj_model is None:
+        import mujoco
 
-    try:
-        mj_model = mujoco.MjModel.from_xml_path(path)
-    except Exception as e:  # MuJoCo raises ValueError with its compiler message
-        raise ModelError(f"MuJoCo could not load {path}: {e}") from e
+        try:
+            mj_model = mujoco.MjModel.from_xml_path(path)
+        except Exception as e:  # MuJoCo raises ValueError with its compiler message
+            raise ModelError(f"MuJoCo could not load {path}: {e}") from e
     model = _from_mujoco(mj_model, dtype, path, scene=True)
     world = world_from_mujoco(model, mj_model, source=path)
     height = _ground_height(ground)
