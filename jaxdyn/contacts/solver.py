@@ -178,29 +178,33 @@ def _line_derivatives(c: Constraints, jar, Jv, alpha, gauss1, gauss2):
 def _line_search(c, jar, Jv, gauss1, gauss2, gtol, iterations):
     """The step ``alpha`` minimising the cost along the search direction: Newton steps on the
     slope inside a bracket ``[lo, hi]`` of opposite slopes (bisection when a Newton step
-    leaves it), until ``|phi'| < gtol`` or ``iterations`` evaluations."""
+    leaves it), from ``alpha = 0`` (the first step is the Newton step, 1 for a search
+    direction ``-H^-1 grad``), until ``|phi'| < gtol``, a step that no longer moves
+    ``alpha`` (the exact minimiser of a piecewise quadratic, found), or ``iterations``
+    evaluations."""
     dtype = jar.dtype
-    d0, dd0 = _line_derivatives(c, jar, Jv, jnp.zeros((), dtype), gauss1, gauss2)
+    eps = jnp.finfo(dtype).eps
 
     def cond(s):
-        k, alpha, _, _, d, _ = s
-        return (k < iterations) & (jnp.abs(d) >= gtol)
+        k, alpha, _, _, d, _, moved = s
+        return (k < iterations) & (jnp.abs(d) >= gtol) & moved
 
     def body(s):
-        k, alpha, lo, hi, d, dd = s
+        k, alpha, lo, hi, d, dd, _ = s
         lo = jnp.where(d < 0, alpha, lo)
         hi = jnp.where(d > 0, alpha, hi)
         newton = alpha - d / dd
         inside = (newton > lo) & (newton < hi)
-        alpha = jnp.where(inside, newton, jnp.where(jnp.isfinite(hi), 0.5 * (lo + hi),
-                                                    2 * lo + 1))
-        d, dd = _line_derivatives(c, jar, Jv, alpha, gauss1, gauss2)
-        return k + 1, alpha, lo, hi, d, dd
+        new = jnp.where(inside, newton, jnp.where(jnp.isfinite(hi), 0.5 * (lo + hi),
+                                                  2 * lo + 1))
+        moved = jnp.abs(new - alpha) > 4 * eps * jnp.maximum(jnp.abs(new), 1.0)
+        d, dd = _line_derivatives(c, jar, Jv, new, gauss1, gauss2)
+        return k + 1, new, lo, hi, d, dd, moved
 
     zero = jnp.zeros((), dtype)
-    start = (jnp.zeros((), jnp.int32), zero, zero, jnp.full((), jnp.inf, dtype), d0, dd0)
-    # the first Newton step from 0 (alpha = 1 for a search direction -H^-1 grad)
-    start = body(start)
+    d0, dd0 = _line_derivatives(c, jar, Jv, zero, gauss1, gauss2)
+    start = (jnp.zeros((), jnp.int32), zero, zero, jnp.full((), jnp.inf, dtype), d0, dd0,
+             jnp.ones((), bool))
     return jax.lax.while_loop(cond, body, start)[1]
 
 
@@ -259,11 +263,12 @@ def solve(c: Constraints, M, qacc_smooth, *, tolerance, ls_tolerance, meaninerti
                 | ~lower)
         return k + jnp.where(converged | ~lower, 0, 1), a_new, new, gradient, done
 
-    first = evaluate(a0)
-    if qacc_start is not None:  # warm start where it is the better start (mj_fwdConstraint)
-        warm = evaluate(qacc_start)
-        better = warm[-1] < first[-1]
-        first = jax.tree_util.tree_map(lambda x, y: jnp.where(better, x, y), warm, first)
+    if qacc_start is None:
+        first = evaluate(a0)
+    else:  # the warm start where it is the better start (mj_fwdConstraint); one program
+        both = jax.vmap(evaluate)(jnp.stack([a0, qacc_start.astype(dtype)]))
+        better = both[-1][1] < both[-1][0]
+        first = jax.tree_util.tree_map(lambda x: jnp.where(better, x[1], x[0]), both)
         a0 = jnp.where(better, qacc_start, a0)
     gradient = scale * jnp.sqrt(jnp.dot(first[-2], first[-2]))
     start = (jnp.zeros((), jnp.int32), a0, first, gradient, gradient < tol)
