@@ -56,7 +56,9 @@ class Constraints:
 
     Static: ``type`` (nefc,) MuJoCo's ``mjtConstraint`` numbers, ``id`` (nefc,) the dof,
     body (joint) or contact slot of each row, ``cones``: per condim ``d`` of elliptic contacts,
-    ``(d, first rows, contact slots)``.
+    ``(d, first rows, contact slots)``; ``dof_of_row`` (nefc,): the dof of a row whose Jacobian
+    is a unit vector (+-1 on one dof: a 1-dof joint's limit, a friction loss), -1 for the
+    others (their Hessian terms are diagonal).
     Arrays: ``J`` (nefc, nv) in MuJoCo's velocity coordinates, ``pos``, ``margin``,
     ``frictionloss``, ``vel``, ``aref``, ``R``, ``D`` (nefc,), ``active`` (nefc,) bool;
     ``mu`` (ncon,) the regularised friction and ``friction`` (ncon, 5) of each contact slot
@@ -66,6 +68,7 @@ class Constraints:
     type: tuple[int, ...] = _static()
     id: tuple[int, ...] = _static()
     cones: tuple = _static(default=())
+    dof_of_row: tuple[int, ...] = _static(default=())
     J: jax.Array = None
     pos: jax.Array = None
     margin: jax.Array = None
@@ -87,7 +90,7 @@ jax.tree_util.register_dataclass(
     Constraints,
     data_fields=["J", "pos", "margin", "frictionloss", "vel", "aref", "R", "D", "active",
                  "mu", "friction"],
-    meta_fields=["type", "id", "cones"])
+    meta_fields=["type", "id", "cones", "dof_of_row"])
 
 
 EQUALITY_KINDS = ("connect", "weld", "joint")
@@ -238,16 +241,18 @@ class _Rows:
     def __init__(self):
         self.type, self.id = [], []
         self.friction_row = []  # static: K = 0
+        self.dof = []  # static: the dof of a unit-vector row, -1
         self.parts = {k: [] for k in ("J", "pos", "margin", "frictionloss", "active", "diag",
                                       "solref", "solimp", "imp_pos", "imp_margin")}
 
-    def add(self, types, ids, friction_row, **arrays):
+    def add(self, types, ids, friction_row, dof=None, **arrays):
         """Rows of one block; ``imp_pos``/``imp_margin`` (default ``pos``/``margin``): the
         violation each row's impedance is computed from (a constraint's rows share one:
-        ``getposdim``)."""
+        ``getposdim``); ``dof``: per row, the dof of a unit-vector Jacobian (or -1)."""
         self.type += list(types)
         self.id += list(ids)
         self.friction_row += list(friction_row)
+        self.dof += list(dof) if dof is not None else [-1] * len(types)
         arrays.setdefault("imp_pos", arrays["pos"])
         arrays.setdefault("imp_margin", arrays["margin"])
         for k, v in arrays.items():
@@ -387,6 +392,7 @@ def _limit_rows(model, world, q, rows, dtype):
         sign = np.tile([1.0, -1.0], len(single))
         J = jnp.zeros((n, nv), dtype).at[np.arange(n), np.repeat(dofs, 2)].set(sign)
         rows.add([LIMIT_JOINT] * n, np.repeat(b, 2).tolist(), friction_row=[False] * n,
+                 dof=np.repeat(dofs, 2).tolist(),
                  J=jnp.where(active[:, None], J, 0.0),
                  pos=dist, margin=margin, frictionloss=jnp.zeros(n, dtype), active=active,
                  diag=jnp.repeat(invweight[dofs], 2), solref=jnp.repeat(solref_all[b], 2, 0),
@@ -422,7 +428,8 @@ def _friction_rows(model, world, rows, dtype):
     idx = np.asarray(dofs)
     J = jnp.zeros((n, model.nv), dtype).at[np.arange(n), idx].set(1.0)
     floss = jnp.asarray(world.frictionloss, dtype)[idx]
-    rows.add([FRICTION_DOF] * n, dofs, J=J, pos=jnp.zeros(n, dtype), margin=jnp.zeros(n, dtype),
+    rows.add([FRICTION_DOF] * n, dofs, dof=dofs, J=J, pos=jnp.zeros(n, dtype),
+             margin=jnp.zeros(n, dtype),
              frictionloss=floss, active=floss > 0,
              diag=jnp.asarray(world.dof_invweight, dtype)[idx],
              solref=jnp.asarray(world.friction_solref, dtype)[idx],
@@ -515,7 +522,7 @@ def make_constraint(model, world, q, qd, contact, dt) -> Constraints:
     ncon = 0 if contact is None else contact.count
     if nefc == 0:
         z = jnp.zeros((0,), dtype)
-        return Constraints((), (), (), jnp.zeros((0, model.nv), dtype), z, z, z, z, z, z, z,
+        return Constraints((), (), (), (), jnp.zeros((0, model.nv), dtype), z, z, z, z, z, z, z,
                            z.astype(bool), jnp.zeros((ncon,), dtype), jnp.zeros((ncon, 5), dtype))
     cat = {k: jnp.concatenate(v) for k, v in rows.parts.items()}
     J, pos, margin, active = cat["J"], cat["pos"], cat["margin"], cat["active"]
@@ -564,7 +571,8 @@ def make_constraint(model, world, q, qd, contact, dt) -> Constraints:
     aref = -B * vel - K * imp * (pos - margin)
     if jdotv is not None:  # connects and welds: minus Jdot u (mj_Jdotv)
         aref = aref.at[:jdotv.shape[0]].add(-jdotv)
-    return Constraints(tuple(rows.type), tuple(int(i) for i in rows.id), tuple(cones), J, pos,
+    return Constraints(tuple(rows.type), tuple(int(i) for i in rows.id), tuple(cones),
+                       tuple(int(i) for i in rows.dof), J, pos,
                        margin, cat["frictionloss"], vel, jnp.where(active, aref, 0.0),
                        R, D, active, mu, friction)
 

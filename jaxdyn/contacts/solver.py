@@ -127,7 +127,17 @@ def constraint_state(c: Constraints, jar, hessian: bool = True):
 
 
 def _hessian(c: Constraints, M, quad, cones):
-    H = M + (c.J.T * quad) @ c.J
+    """``M + J^T diag(quad) J`` plus the cones' blocks; unit-vector rows (limits of 1-dof
+    joints, friction loss) add to the diagonal only."""
+    dof = np.asarray(c.dof_of_row, int) if c.dof_of_row else -np.ones(c.count, int)
+    dense, unit = np.flatnonzero(dof < 0), np.flatnonzero(dof >= 0)
+    H = M
+    if dense.size:
+        Jd = c.J[dense]
+        H = H + (Jd.T * quad[dense]) @ Jd
+    if unit.size:
+        diag = jnp.zeros(M.shape[0], M.dtype).at[dof[unit]].add(quad[unit])
+        H = H + jnp.diag(diag)
     for (dim, starts, _), Hc in zip(c.cones, cones):
         idx = np.asarray(starts)[:, None] + np.arange(dim)
         Jc = c.J[idx]  # (n, d, nv)
