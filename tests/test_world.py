@@ -166,6 +166,21 @@ def test_arm_at_its_joint_limits_with_friction_loss_and_springs():
     assert qpos[-1, 0] > 0.49 and qpos[-1, 2] > 0.28  # at j1's limit, j3 within its margin
 
 
+def test_panda_at_its_joint_limits():
+    """The embedded Panda, written to MJCF with its joint ranges and given damping, armature
+    and friction loss: torques drive joints 4 and 6 into their limits; 200 steps."""
+    panda = jaxdyn.robots.panda(np.float64)
+    panda = panda.replace(damping=jnp.full(7, 0.5), armature=jnp.full(7, 0.1))
+    xml = jaxdyn.to_mjcf(panda).replace('damping="0.5"', 'damping="0.5" frictionloss="0.2"')
+    qfrc = np.array([10.0, 0.0, 0.0, -20.0, 0.0, 15.0, 0.0])
+    p1, v1, p, v, qpos = _rollout_error(xml, 200, qfrc=qfrc)
+    assert p1 < 1e-8 and v1 < 1e-8
+    assert p < 1e-6 and v < 1e-6, (p, v)
+    lower, upper = np.asarray(panda.q_lower), np.asarray(panda.q_upper)
+    at_limit = (qpos[-1] > upper - 0.05) | (qpos[-1] < lower + 0.05)
+    assert at_limit[[3, 5]].all(), qpos[-1]
+
+
 def test_equality_constraints_follow_mj_step():
     """A closed chain (connect by sites), welds (bodies with a torque scale, one inactive by
     sites, one to the world) and a polynomial joint coupling."""
