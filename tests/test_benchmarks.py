@@ -49,3 +49,32 @@ def test_machine_record():
                batch=4, run_batch=4, compile_s=1.0, run_s=1e-6, device="cpu", per_state_us=0.25)
     assert run.markdown([row], machine_record=m).startswith(f"Machine: {line}.")
     assert run.markdown([row]).startswith("Device: cpu.")
+
+
+def test_world_benchmark_quick(tmp_path):
+    """``benchmarks.world --quick`` on the quadruped (jaxdyn and MuJoCo C, on 1 and on every
+    thread): every row, finite numbers, jaxdyn's float64 rollout within 1e-5 of MuJoCo's."""
+    import json
+    import math
+    import subprocess
+
+    out = tmp_path / "world.json"
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.world", "--quick", "--scenes",
+                           "quadruped", "--peers", "jaxdyn,mujoco,mujoco_1thread", "--out",
+                           str(out)], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    result = json.loads(out.read_text())
+    assert result["machine"]["cpu"] and result["machine"]["versions"]["mujoco"]
+    rows = {r["peer"]: r for r in result["rows"]}
+    assert set(rows) == {"jaxdyn", "mujoco", "mujoco_1thread"}, rows
+    for r in rows.values():
+        assert "error" not in r, r
+        for key in ("run_s", "us_per_world_step", "world_steps_per_s"):
+            assert math.isfinite(r[key]) and r[key] > 0, (r["peer"], key, r[key])
+        assert (r["scene"], r["run_batch"], r["steps"]) == ("quadruped", 64, 10)
+    assert math.isfinite(rows["jaxdyn"]["compile_s"]) and rows["jaxdyn"]["max_contacts"] == 8
+    (scene,) = result["scenes"]
+    assert scene["check"]["max_err"] < 1e-5, scene["check"]
+    assert math.isfinite(scene["step_compile_s"]) and scene["step_compile_s"] > 0
+    assert set(result["ratios"]["quadruped"]) == {"jaxdyn_over_mujoco",
+                                                  "jaxdyn_over_mujoco_1thread"}

@@ -389,7 +389,7 @@ def _limit_rows(model, world, q, rows, dtype):
         dist = jnp.stack([value - lo, hi - value], 1).reshape(n)  # lower, upper per joint
         margin = jnp.repeat(margin_all[b], 2)
         active = dist < margin
-        sign = np.tile([1.0, -1.0], len(single))
+        sign = jnp.asarray(np.tile([1.0, -1.0], len(single)), dtype)
         J = jnp.zeros((n, nv), dtype).at[np.arange(n), np.repeat(dofs, 2)].set(sign)
         rows.add([LIMIT_JOINT] * n, np.repeat(b, 2).tolist(), friction_row=[False] * n,
                  dof=np.repeat(dofs, 2).tolist(),
