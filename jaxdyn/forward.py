@@ -20,12 +20,12 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import compute
+from . import compute, linalg
 from .checks import check_state
 from .collision.driver import Contact, collide
 from .contacts.constraint import Constraints, contact_forces, make_constraint
 from .contacts.solver import solve
-from .dynamics import forward_dynamics, mass_matrix
+from .dynamics import bias_forces, mass_matrix
 from .joint_types import joint_type
 from .joints import body_acceleration, world_acceleration, world_velocity_matrix
 from .kinematics import parent_transforms, world_transforms
@@ -46,6 +46,7 @@ class WorldForward(NamedTuple):
         qfrc_constraint: (nv,) the generalised constraint force in jaxdyn's coordinates
             (``J^T force`` mapped back).
         iterations: () Newton iterations. gradient: () the final scaled gradient norm.
+        M: (nv, nv) the mass matrix at ``q`` (jaxdyn's coordinates; armature included).
     """
 
     qdd: jax.Array
@@ -56,6 +57,7 @@ class WorldForward(NamedTuple):
     qfrc_constraint: jax.Array
     iterations: jax.Array
     gradient: jax.Array
+    M: jax.Array
 
     def contact_forces(self):
         """(ncon, 6) each contact slot's force and torque in its frame (normal, two tangents,
@@ -86,8 +88,11 @@ def forward_in_world(model: Model, world: World, q, qd, tau, dt, f_ext=None,
     ``qacc_warmstart`` (nv,): a start for the solve in MuJoCo's coordinates (a previous
     ``qacc``)."""
     dtype = q.dtype
-    a0 = forward_dynamics(model, q, qd, tau + passive_forces(model, world, q, qd), f_ext)
+    # MuJoCo's qacc_smooth = M^-1 (qfrc_smooth): the bias forces (RNEA) and M's Cholesky
+    # factor (the ABA gives the same to rounding, and compiles as much again)
     M = mass_matrix(model, q)
+    smooth = tau + passive_forces(model, world, q, qd) - bias_forces(model, q, qd, f_ext)
+    a0 = linalg.spd_solve(M, smooth)
     W = world_velocity_matrix(model, q)
     M_u = W @ M @ W.T
     a0_u = world_acceleration(model, q, qd, a0)
@@ -103,7 +108,7 @@ def forward_in_world(model: Model, world: World, q, qd, tau, dt, f_ext=None,
     qdd = body_acceleration(model, q, qd, sol.qacc)
     qfrc = W.T @ (rows.J.T @ sol.force) if rows.count else jnp.zeros(model.nv, dtype)
     return WorldForward(qdd, sol.qacc, contact, rows, sol.force, qfrc, sol.iterations,
-                        sol.gradient)
+                        sol.gradient, M)
 
 
 @jax.jit

@@ -81,11 +81,11 @@ def _qdd(model: Model, q, qd, tau, f_ext, contacts=None, dt=None, warm=None):
     """``(qdd, qacc)``: accelerations under ``tau`` and the passive damping ``-damping * qd``
     (and the active contacts of ``contacts``, if given: rigid ``Contacts``, or a ``World``'s
     soft constraints, MuJoCo's ``mj_forward`` for a step ``dt``, its solve started from
-    ``warm``); ``qacc`` the world's solution in MuJoCo's coordinates (None without a
-    world), the next step's warm start."""
+    ``warm``); ``qacc`` the world's solution in MuJoCo's coordinates and its mass matrix (None
+    without a world): the next step's warm start and the implicit damping's inertia."""
     if isinstance(contacts, World):
         out = forward_in_world(model, contacts, q, qd, tau, dt, f_ext, warm)
-        return out.qdd, out.qacc
+        return out.qdd, (out.qacc, out.M)
     if contacts is not None:
         return constrained_forward_dynamics(model, q, qd, tau - model.damping * qd,
                                             contacts)[0], None
@@ -106,10 +106,13 @@ def _semi_implicit_euler(model, q, qd, tau, dt, f_ext, contacts=None, implicit_d
         a = body_velocity(model, q, world_acceleration(model, q, qd, qdd))
         implicit_damping = False
     else:
-        qdd, warm_next = _qdd(model, q, qd, tau, f_ext, contacts, dt, warm)
+        qdd, solved = _qdd(model, q, qd, tau, f_ext, contacts, dt, warm)
         a = body_velocity(model, q, world_acceleration(model, q, qd, qdd))
+        if solved is not None:
+            warm_next, M = solved
     if implicit_damping:  # (M + dt D) a_implicit = M a_explicit (MuJoCo's Euler)
-        M = mass_matrix(model, q)
+        if warm_next is None:
+            M = mass_matrix(model, q)
         a = linalg.spd_solve(M + dt * jnp.diag(model.damping.astype(M.dtype)), M @ a)
     w = world_velocity(model, q, qd) + dt * world_velocity(model, q, a)
     q_next = integrate_configuration(model, q, body_velocity(model, q, w), dt)
@@ -163,8 +166,10 @@ def _rk4(model, q, qd, tau, dt, f_ext, contacts=None, warm=None):
             q_i, w_i = q, w0
         qd_i = body_velocity(model, q_i, w_i)
         rates.append(_algebra_rates(model, theta, w_i))
-        qdd_i, warm = _qdd(model, q_i, qd_i, tau, f_ext, contacts, dt, warm)
-        warm_next = warm if warm_next is None else warm_next
+        qdd_i, solved = _qdd(model, q_i, qd_i, tau, f_ext, contacts, dt, warm)
+        if solved is not None:
+            warm = solved[0]
+            warm_next = warm if warm_next is None else warm_next
         accelerations.append(world_acceleration(model, q_i, qd_i, qdd_i))
     k_mean = sum(b * k for b, k in zip(_RK4_B, rates))
     wdot_mean = sum(b * acc for b, acc in zip(_RK4_B, accelerations))
