@@ -20,12 +20,12 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import compute, linalg
+from . import compute
 from .checks import check_state
 from .collision.driver import Contact, collide
 from .contacts.constraint import Constraints, contact_forces, make_constraint
 from .contacts.solver import solve
-from .dynamics import bias_forces, mass_matrix
+from .dynamics import forward_dynamics, mass_matrix
 from .joint_types import joint_type
 from .joints import body_acceleration, world_acceleration, world_velocity_matrix
 from .kinematics import parent_transforms, world_transforms
@@ -88,11 +88,11 @@ def forward_in_world(model: Model, world: World, q, qd, tau, dt, f_ext=None,
     ``qacc_warmstart`` (nv,): a start for the solve in MuJoCo's coordinates (a previous
     ``qacc``)."""
     dtype = q.dtype
-    # MuJoCo's qacc_smooth = M^-1 (qfrc_smooth): the bias forces (RNEA) and M's Cholesky
-    # factor (the ABA gives the same to rounding, and compiles as much again)
+    # MuJoCo's qacc_smooth = M^-1 qfrc_smooth, by the ABA (not a second batched LAPACK
+    # factorisation: on the CPU, two that may run at once can deadlock XLA's thread pool,
+    # jaxlib 0.10.2; docs/notes/world-contact.md)
+    a0 = forward_dynamics(model, q, qd, tau + passive_forces(model, world, q, qd), f_ext)
     M = mass_matrix(model, q)
-    smooth = tau + passive_forces(model, world, q, qd) - bias_forces(model, q, qd, f_ext)
-    a0 = linalg.spd_solve(M, smooth)
     W = world_velocity_matrix(model, q)
     M_u = W @ M @ W.T
     a0_u = world_acceleration(model, q, qd, a0)
