@@ -145,10 +145,11 @@ def _rollout_error(xml_or_path, steps, qfrc=None, qvel=None, method="semi_implic
     return pos_err[1], vel_err[1], pos_err.max(), vel_err.max(), qpos
 
 
-@pytest.mark.parametrize("scene", ["box", "sphere", "capsule"])
+@pytest.mark.parametrize("scene", ["box", "sphere", "capsule", "ellipsoid"])
 def test_resting_rolling_sliding_bodies_follow_mj_step(scene):
-    xml = {"box": S.BOX, "sphere": S.SPHERE, "capsule": S.CAPSULE}[scene]
-    vel = {"box": None, "sphere": [0.3, 0.1, 0, 0, 0, 0], "capsule": [0.5, 0.1, 0, 0, 0, 0]}
+    xml = {"box": S.BOX, "sphere": S.SPHERE, "capsule": S.CAPSULE, "ellipsoid": S.ELLIPSOID}[scene]
+    vel = {"box": None, "sphere": [0.3, 0.1, 0, 0, 0, 0], "capsule": [0.5, 0.1, 0, 0, 0, 0],
+           "ellipsoid": [0.1, 0.0, 0, 0, 2.0, 0.5]}  # dropped tilted, spinning about y
     p1, v1, p, v, qpos = _rollout_error(xml, 200, qvel=vel[scene])
     assert p1 < 1e-8 and v1 < 1e-8
     assert p < 1e-6 and v < 1e-6, (p, v)
@@ -260,10 +261,12 @@ def test_bad_input_is_a_clear_error():
                     contacts=jaxdyn.contacts.contacts(model, "box"))
     with pytest.raises(ValueError, match="cone must be one of"):
         world.with_options(cone="round")
-    with pytest.warns(UserWarning, match="no collision function for .*'e'-'floor'|'floor'-'e'"):
-        jaxdyn.load_scene(S.compile_scene(S.BOX.replace(
-            '<geom name="box" type="box"', '<geom name="e" type="ellipsoid" size="0.1 0.1 0.1"'
-            ' pos="0.3 0 0"/><geom name="box" type="box"'))[1])
+    terrain = S.BOX.replace('<worldbody>', '<asset><hfield name="bumps" nrow="3" ncol="3" '
+                            'size="1 1 0.1 0.1"/></asset><worldbody><geom name="terrain" '
+                            'type="hfield" hfield="bumps"/>')
+    with pytest.warns(UserWarning, match="no collision function for .*'terrain'-'box' "
+                                         r"\(hfield-box\)"):
+        jaxdyn.load_scene(S.compile_scene(terrain)[1])
 
 
 def test_load_mjcf_names_what_the_tree_leaves_out():

@@ -53,6 +53,19 @@ SPHERE = """
   </worldbody>
 </mujoco>"""
 
+#: An ellipsoid rocking and rolling on the floor (plane-ellipsoid: its support point).
+ELLIPSOID = """
+<mujoco model="ellipsoid">
+  <option timestep="0.002"/>
+  <worldbody>
+    <geom name="floor" type="plane" size="5 5 0.1"/>
+    <body name="egg" pos="0 0 0.09" euler="0 40 0">
+      <freejoint name="egg"/>
+      <geom name="egg" type="ellipsoid" size="0.12 0.07 0.05" mass="0.5"/>
+    </body>
+  </worldbody>
+</mujoco>"""
+
 #: A capsule lying on the floor, sliding along its axis until friction stops it.
 CAPSULE = f"""
 <mujoco model="capsule">

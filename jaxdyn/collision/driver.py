@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import spatial
-from . import box, convex, primitives
+from . import box, convex, gjk, primitives
 from .geoms import GEOM_TYPES
 from .primitives import Shape
 
@@ -34,6 +34,7 @@ PAIR_FUNCTIONS = {
     ("plane", "sphere"): (primitives.plane_sphere, 1),
     ("plane", "capsule"): (primitives.plane_capsule, 2),
     ("plane", "cylinder"): (primitives.plane_cylinder, 4),
+    ("plane", "ellipsoid"): (primitives.plane_ellipsoid, 1),
     ("plane", "box"): (primitives.plane_box, 4),
     ("plane", "mesh"): (convex.plane_mesh, 3),
     ("sphere", "sphere"): (primitives.sphere_sphere, 1),
@@ -43,6 +44,21 @@ PAIR_FUNCTIONS = {
     ("capsule", "capsule"): (primitives.capsule_capsule, 2),
     ("capsule", "box"): (box.capsule_box, 4),
     ("box", "box"): (box.box_box, 8),
+    # MuJoCo's convex collider (GJK, EPA, multiCCD face clipping)
+    ("sphere", "ellipsoid"): (gjk.sphere_ellipsoid, 1),
+    ("sphere", "mesh"): (gjk.sphere_mesh, 1),
+    ("capsule", "ellipsoid"): (gjk.capsule_ellipsoid, 1),
+    ("capsule", "cylinder"): (gjk.capsule_cylinder, 2),
+    ("capsule", "mesh"): (gjk.capsule_mesh, 2),
+    ("ellipsoid", "ellipsoid"): (gjk.ellipsoid_ellipsoid, 1),
+    ("ellipsoid", "cylinder"): (gjk.ellipsoid_cylinder, 1),
+    ("ellipsoid", "box"): (gjk.ellipsoid_box, 1),
+    ("ellipsoid", "mesh"): (gjk.ellipsoid_mesh, 1),
+    ("cylinder", "cylinder"): (gjk.cylinder_cylinder, 4),
+    ("cylinder", "box"): (gjk.cylinder_box, 4),
+    ("cylinder", "mesh"): (gjk.cylinder_mesh, 4),
+    ("box", "mesh"): (gjk.box_mesh, 4),
+    ("mesh", "mesh"): (gjk.mesh_mesh, 4),
 }
 
 
@@ -131,10 +147,8 @@ def _shapes(geoms, pos, mat, idx, dtype):
     meshes = [geoms.meshes_of[g] for g in idx]
     if min(meshes) < 0:
         return Shape(pos[idx], mat[idx], size)
-    m = geoms.meshes
-    mi = np.asarray(meshes, np.int32)
-    return Shape(pos[idx], mat[idx], size, jnp.asarray(m.rbound, dtype)[mi],
-                 jnp.asarray(m.vert, dtype)[mi], m.valid[mi], m.neighbors[mi])
+    return gjk.mesh_shapes(geoms.meshes, np.asarray(meshes, np.int32), pos[idx], mat[idx], size,
+                           dtype)
 
 
 def _safe(ok, x):

@@ -143,6 +143,18 @@ def plane_capsule(plane: Shape, capsule: Shape, margin) -> Found:
     return found(*zip(*slots))
 
 
+def plane_ellipsoid(plane: Shape, ellipsoid: Shape, margin) -> Found:
+    """Plane : ellipsoid, 1 slot: the ellipsoid's support point along minus the plane normal,
+    the contact halfway between it and the plane (``mjc_PlaneConvex`` on an ellipsoid)."""
+    normal = plane.mat[:, 2]
+    axes = ellipsoid.size
+    direction = -normalize(axes * (ellipsoid.mat.T @ normal))[0]  # on the unit sphere
+    support = ellipsoid.pos + ellipsoid.mat @ (axes * direction)
+    dist = jnp.dot(normal, support - plane.pos)
+    pos = support - normal * (dist / 2)
+    return found([dist], [pos], [normal], [_zero3(pos)], [dist <= margin])
+
+
 def plane_cylinder(plane: Shape, cyl: Shape, margin) -> Found:
     """Plane : cylinder, 4 slots: the rim's deepest point, its opposite on the other disk,
     and two points of a triangle on the deeper disk (``mjc_PlaneCylinder``)."""

@@ -20,9 +20,9 @@
   ``dof_invweight0``, ``stat.meaninertia``, and the options (cone, impratio, tolerances,
   iterations, disable flags).
 
-Not read, with a warning when present: tendons, equality constraints (for now), ball and free
-joint springs, polynomial springs and dampers, ellipsoid/height-field/SDF geoms, noslip
-iterations, other solvers than Newton (the converged solution is the same), actuators (pass
+Not read, with a warning when present: tendons, equality constraints other than connect, weld
+and joint, ball and free joint springs, polynomial springs and dampers, height-field and SDF
+geoms, noslip iterations, other solvers than Newton (the converged solution is the same), actuators (pass
 their forces as ``tau``).
 
 ``world_from_urdf`` builds the world of a URDF robot (the ``Model`` from ``load_urdf``) as
@@ -872,7 +872,7 @@ def _warn_unread(m, where: str) -> None:
                                              for e in other) + ")")
     unsupported = sorted({GEOM_TYPES[int(t)] if int(t) < len(GEOM_TYPES) else "sdf"
                           for t, c, a in zip(m.geom_type, m.geom_contype, m.geom_conaffinity)
-                          if (c or a) and int(t) in (1, 4) or int(t) >= 8})
+                          if (c or a) and int(t) == 1 or int(t) >= 8})
     if unsupported:
         dropped.append("collisions of " + ", ".join(unsupported) + " geoms")
     for j in range(m.njnt):
