@@ -44,13 +44,13 @@ ts.sort()
 print(f"copy bandwidth (read + write of 4 GiB, x + 1): {2 * 4 * 2**30 / ts[5] / 1e12:.2f} TB/s")
 PY
 if [ "${TRAVERSAL:-}" != "" ]; then
-  python -m benchmarks.traversal $TRAVERSAL --out "$OUT/traversal_gpu.json" 2>&1 | grep -v "warp"
+  python -m benchmarks.traversal $TRAVERSAL --out "$OUT/traversal_gpu.json" 2>&1 | grep --line-buffered -v "warp"
 fi
 if [ "${PRODUCTS:-}" != "" ]; then
-  python -m benchmarks.products $PRODUCTS --out "$OUT/products_gpu.json" 2>&1 | grep -v "warp"
+  python -m benchmarks.products $PRODUCTS --out "$OUT/products_gpu.json" 2>&1 | grep --line-buffered -v "warp"
 fi
 if [ "${FUSED:-}" != "" ]; then
-  python -m benchmarks.fused $FUSED --out "$OUT/fused_gpu.json" 2>&1 | grep -v "warp"
+  python -m benchmarks.fused $FUSED --out "$OUT/fused_gpu.json" 2>&1 | grep --line-buffered -v "warp"
 fi
 [ $# -eq 0 ] && exit 0
-python -m benchmarks.run "$@" --partial "$OUT/gpu_partial.json" --out "$OUT/gpu.json" 2>&1 | grep -v "warp"
+python -m benchmarks.run "$@" --partial "$OUT/gpu_partial.json" --out "$OUT/gpu.json" 2>&1 | grep --line-buffered -v "warp"
