@@ -371,9 +371,7 @@ def test_merged_polygons():
 @pytest.mark.slow
 @pytest.mark.parametrize("name", list(PAIRS))
 def test_random_poses_sweep(name):
-    """2048 random poses per pair, with and without margin."""
-    rng = np.random.default_rng(10)
-    for margin in (0.0, 0.02):
-        qposes = _random_qpos(rng, 8 * BATCH, 0.8)
-        (_, exact, total, _), _ = _check(name, qposes, margin=margin)
-        assert exact >= 0.8 * total
+    """1024 more random poses per pair, with a margin (test_random_poses has none)."""
+    qposes = _random_qpos(np.random.default_rng(10), 4 * BATCH, 0.8)
+    (_, exact, total, _), _ = _check(name, qposes, margin=0.02)
+    assert exact >= 0.8 * total

@@ -96,7 +96,10 @@ PILE = f"""
     <mesh name="rock" vertex="{MESH_VERTICES}"/>
   </asset>
   <worldbody>
-    {FLOOR}
+    <!-- contype/conaffinity: the rock touches the floor alone, the cylinder the floor and
+         sphere3 (the convex collider's pairs, checked in test_collision_convex.py, would only
+         add compile time here) -->
+    <geom name="floor" type="plane" size="5 5 0.1" contype="7" conaffinity="7"/>
     <body name="b0" pos="0 0 0.06" euler="0 0 10">
       <freejoint/>
       <geom name="box0" type="box" size="0.12 0.08 0.05" mass="2"/>
@@ -128,11 +131,12 @@ PILE = f"""
     </body>
     <body name="y0" pos="0 0.35 0.06" euler="10 0 0">
       <freejoint/>
-      <geom name="cylinder0" type="cylinder" size="0.07 0.05" mass="0.8"/>
+      <geom name="cylinder0" type="cylinder" size="0.07 0.05" mass="0.8" contype="4"
+            conaffinity="4"/>
     </body>
     <body name="m0" pos="0 -0.35 0.07" euler="15 25 35">
       <freejoint/>
-      <geom name="rock" type="mesh" mesh="rock" mass="0.5"/>
+      <geom name="rock" type="mesh" mesh="rock" mass="0.5" contype="2" conaffinity="2"/>
     </body>
     <body name="s2" pos="0.03 0.0 0.262">
       <freejoint/>
@@ -140,7 +144,7 @@ PILE = f"""
     </body>
     <body name="s3" pos="0.01 0.36 0.175">
       <freejoint/>
-      <geom name="sphere3" type="sphere" size="0.05" mass="0.2"/>
+      <geom name="sphere3" type="sphere" size="0.05" mass="0.2" contype="5" conaffinity="5"/>
     </body>
   </worldbody>
   <contact>
