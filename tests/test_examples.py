@@ -145,3 +145,38 @@ def test_progress():
     assert re.fullmatch(r"  Adam step 8/40 \(20 %\), loss 7, elapsed 0 s, ETA \d+ s", lines[1])
     assert lines[-1].endswith("ETA 0 s")
     assert _load("_progress").duration(280) == "4 min 40 s"
+
+
+def test_quadruped(tmp_path):
+    """Quick mode (16 Go1 robots dropped on the ground under MuJoCo's contact dynamics, 0.5 s
+    held by the joint PD law, then 0.8 s of the open-loop trot): every robot stands upright at
+    the height the statics predict, its feet alone carry its weight, and every robot trots
+    forward without falling, each foot lifting and landing."""
+    pytest.importorskip("matplotlib")
+    quadruped = _load("quadruped")
+    args = quadruped.parse_args(["--quick"])
+    assert os.path.abspath(args.out) == os.path.abspath(quadruped.QUICK_OUT)
+    assert quadruped.parse_args([]).out == quadruped.FIGURES
+    r, paths = quadruped.main(["--quick", "--out", str(tmp_path)])
+    assert len(paths) == 3
+    for path in paths:
+        assert os.path.getsize(path) > 1000, path
+    assert r["robots"] == 16 and r["us_per_world_step"] > 0.0
+    # after the stance: every base within 5 mm of the statics' standing height (the PD sag
+    # under the weight; dropped from 0.5-4 cm above touching, which is 2 cm higher), its z
+    # axis within 5 degrees of vertical; robot 0's joints within 0.03 rad of the statics' pose
+    assert np.all(np.abs(r["z_end_stance"] - r["z_stand_predicted"]) < 0.005)
+    assert np.all(r["z_touch"] - r["z_end_stance"] > 0.015)  # the legs carry load: they sag
+    assert np.all(r["up_end_stance"] > np.cos(np.deg2rad(5.0)))
+    assert r["joint_error_end_stance"] < 0.03
+    assert r["standing_fraction"] == 1.0
+    # robot 0, the stance's last 0.2 s: the four feet touch throughout and their normal
+    # forces average m g (the momentum balance of a robot at rest); no other geom touches
+    assert r["stance_feet_touching"] == 1.0
+    assert abs(r["stance_force_ratio"] - 1.0) < 0.05
+    assert r["stance_total_force_ratio"] == pytest.approx(r["stance_force_ratio"], rel=1e-5)
+    # the trot: every robot up and forward by more than 5 cm (the gait ramps in over 0.4 s);
+    # each foot of robot 0 both in the air and on the ground for part of it
+    assert r["walking_fraction"] == 1.0
+    assert np.all(r["distance"] > 0.05)
+    assert all(0.2 < duty < 0.9 for duty in r["trot_duty"].values()), r["trot_duty"]
