@@ -22,8 +22,8 @@
 
 Not read, with a warning when present: tendons, equality constraints other than connect, weld
 and joint, ball and free joint springs, polynomial springs and dampers, height-field and SDF
-geoms, noslip iterations, other solvers than Newton (the converged solution is the same), actuators (pass
-their forces as ``tau``).
+geoms, noslip iterations, other solvers than Newton (the converged solution is the same),
+actuators (pass their forces as ``tau``).
 
 ``world_from_urdf`` builds the world of a URDF robot (the ``Model`` from ``load_urdf``) as
 MuJoCo would simulate the model ``to_mjcf(model, world=world)`` writes:
