@@ -292,7 +292,7 @@ def test_random_poses(name):
     assert exact >= (0.99 if "cylinder" not in name else 0.8) * total
 
 
-@pytest.mark.parametrize("name", ["box_mesh", "capsule_cylinder"])
+@pytest.mark.parametrize("name", _params(PAIRS))
 def test_random_poses_with_margin(name):
     """A margin (each geom's 0.015: MuJoCo passes 0.03): geoms first tested shrunk by it,
     contacts up to the margin apart."""
@@ -366,12 +366,3 @@ def test_merged_polygons():
         finally:
             del PAIRS[f"{name}_bumped"], BATCHED[f"{name}_bumped"]
         assert counts[2:].sum() > 4 and exact >= 0.99 * total
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("name", list(PAIRS))
-def test_random_poses_sweep(name):
-    """1024 more random poses per pair, with a margin (test_random_poses has none)."""
-    qposes = _random_qpos(np.random.default_rng(10), 4 * BATCH, 0.8)
-    (_, exact, total, _), _ = _check(name, qposes, margin=0.02)
-    assert exact >= 0.8 * total
