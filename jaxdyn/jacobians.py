@@ -23,9 +23,9 @@ import jax
 import jax.numpy as jnp
 
 from . import compute, spatial, tree
+from . import kinematics_derivatives as KD
 from .checks import check_state
 from .dynamics import body_motion
-from .joints import integrate_configuration
 from .kinematics import dof_axes, parent_transforms, world_transforms
 from .model import Model, unknown_name
 
@@ -155,9 +155,38 @@ def jacobian_dot_times_qd(model: Model, q, qd, target: str, offset=None,
 
 
 
-def _in_tangent(model, q, fn):
-    """``dq -> fn(q (+) dq)`` for derivatives in the tangent space of ``q`` (as Pinocchio's)."""
-    return lambda dq, *rest: fn(integrate_configuration(model, q, dq, 1.0), *rest)
+def _frame_motion(X_bt, reference):
+    """``(X_world_body, v, a) -> (V, A)`` of a frame fixed at ``X_bt`` on a body with world
+    twist ``v`` and spatial acceleration ``a`` (``jaxdyn.kinematics_derivatives``), in
+    ``reference`` (``frame_velocity``, ``frame_acceleration``)."""
+
+    def motion(R, p, v, a):
+        X_wt = spatial.compose((R, p), X_bt)
+        V, A = spatial.motion_to_child(X_wt, v), spatial.motion_to_child(X_wt, a)
+        if reference == "local_world_aligned":
+            A = A.at[3:].add(spatial.cross(V[:3], V[3:]))
+        return _express(V, X_wt[0], X_wt, reference), _express(A, X_wt[0], X_wt, reference)
+
+    return motion
+
+
+def _frame_derivatives(model, q, qd, qdd, target, offset, reference):
+    """``(dV/dq, dA/dq, dV/dqd, dA/dqd)`` (nv, 6) each: the analytical derivatives
+    (``jaxdyn.kinematics_derivatives``) of the target's twist and acceleration."""
+    kin = KD.kinematics_pass(model, q, qd, qdd)
+    b, _, X_bt = _target_pose(model, (kin.R, kin.p), target, offset)
+    if b < 0:
+        zero = jnp.zeros((model.nv, 6), kin.S.dtype)
+        return zero, zero, zero, zero
+    dX, dv_dq, da_dq, dv_dqd, da_dqd = (t[:, 0] for t in KD.body_tangents(model, kin, (b,)))
+    R, p = kin.placement(b)
+    dR, dp = jax.vmap(KD.placement_tangent, in_axes=(None, 0))((R, p), dX)
+    motion = _frame_motion(X_bt, reference)
+    primals = (R, p, kin.v[b], kin.a[b])
+    dV_dq, dA_dq = KD.along(motion, primals, (dR, dp, dv_dq, da_dq))
+    still = jnp.zeros_like(dR), jnp.zeros_like(dp)
+    dV_dqd, dA_dqd = KD.along(motion, primals, (*still, dv_dqd, da_dqd))
+    return dV_dq, dA_dq, dV_dqd, dA_dqd
 
 
 @functools.partial(jax.jit, static_argnames=("target", "reference"))
@@ -166,15 +195,16 @@ def frame_velocity_derivatives(model: Model, q, qd, target: str, offset=None,
                                reference: str = "local_world_aligned"):
     """``(dV/dq, dV/dqd)``, each (6, nv), of ``frame_velocity`` (``dq`` in the tangent space of
     ``q``; ``dV/dqd`` is the frame Jacobian): Pinocchio's ``getFrameVelocityDerivatives``
-    (rows ``[angular; linear]`` here, ``[linear; angular]`` there). For
+    (rows ``[angular; linear]`` here, ``[linear; angular]`` there), from the analytical
+    kinematics derivatives (``jaxdyn.kinematics_derivatives``). For
     ``"local_world_aligned"`` Pinocchio's ``dV/dq`` is the world one moved to the frame's
     origin, leaving out the origin's own motion: this one, the derivative of
     ``frame_velocity``, adds ``w x dp/dq`` to its linear rows (tests/test_frame_derivatives.py)."""
     _check_reference(reference)
     q, qd = check_state(model, q=q, qd=qd)
-    V = _in_tangent(model, q, lambda q, qd: frame_velocity(model, q, qd, target, offset,
-                                                           reference))
-    return jax.jacfwd(V, argnums=(0, 1))(jnp.zeros_like(qd), qd)
+    dV_dq, _, dV_dqd, _ = _frame_derivatives(model, q, qd, jnp.zeros_like(qd), target, offset,
+                                             reference)
+    return dV_dq.T, dV_dqd.T
 
 
 @functools.partial(jax.jit, static_argnames=("target", "reference"))
@@ -182,12 +212,12 @@ def frame_velocity_derivatives(model: Model, q, qd, target: str, offset=None,
 def frame_acceleration_derivatives(model: Model, q, qd, qdd, target: str, offset=None,
                                    reference: str = "local_world_aligned"):
     """``(dA/dq, dA/dqd, dA/dqdd)``, each (6, nv), of ``frame_acceleration`` (``dq`` in the
-    tangent space of ``q``). For ``"local"`` and ``"world"`` this is Pinocchio's
+    tangent space of ``q``; ``dA/dqdd`` is the frame Jacobian), from the analytical
+    kinematics derivatives. For ``"local"`` and ``"world"`` this is Pinocchio's
     ``getFrameAccelerationDerivatives``; for ``"local_world_aligned"`` jaxdyn's acceleration
     is the derivative of the world-aligned twist (its linear part the classical acceleration),
     Pinocchio's the spatial acceleration with world axes, so the two differ there."""
     _check_reference(reference)
     q, qd, qdd = check_state(model, q=q, qd=qd, qdd=qdd)
-    A = _in_tangent(model, q, lambda q, qd, qdd: frame_acceleration(model, q, qd, qdd, target,
-                                                                    offset, reference))
-    return jax.jacfwd(A, argnums=(0, 1, 2))(jnp.zeros_like(qd), qd, qdd)
+    _, dA_dq, dV_dqd, dA_dqd = _frame_derivatives(model, q, qd, qdd, target, offset, reference)
+    return dA_dq.T, dA_dqd.T, dV_dqd.T

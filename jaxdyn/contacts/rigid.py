@@ -55,12 +55,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import compute, cores, linalg, spatial, tree
+from .. import kinematics_derivatives as KD
 from ..checks import check_state
 from ..derivatives import _rnea_partials
-from ..dynamics import body_motion, forward_dynamics, inverse_dynamics, mass_matrix
+from ..dynamics import forward_dynamics, inverse_dynamics, mass_matrix
 from ..jacobians import _resolve, _target_motion, _target_pose
-from ..joints import integrate_configuration
-from ..kinematics import dof_axes, parent_transforms, world_transforms
+from ..kinematics import parent_transforms, world_transforms
 from ..model import Model
 
 __all__ = ["Contacts", "contacts", "contact_jacobian", "contact_drift",
@@ -298,76 +298,92 @@ def _log6(R, p):
     return jnp.concatenate([w, v])
 
 
-def _side(model, b, X_bc, Xw, v, a, J_world):
-    """One side of a contact, a frame c fixed in body ``b`` at ``X_bc`` (``b < 0``: fixed in
-    the world at ``X_bc``): (X_world_c (R, p), c's twist V and spatial acceleration A in its
-    own coordinates, its Jacobian rows (nv, 6) in them)."""
-    if b < 0:
-        zero = jnp.zeros(6, Xw[0].dtype)
-        return X_bc, zero, zero, jnp.zeros_like(J_world)
-    X_wc = spatial.compose((Xw[0][b], Xw[1][b]), X_bc)
-    moves = jnp.asarray(tree.dof_support(model)[:, b])[:, None]
-    J = jax.vmap(spatial.motion_to_child, in_axes=(None, 0))(
-        X_wc, jnp.where(moves, J_world, 0.0))
-    return X_wc, spatial.motion_to_child(X_bc, v[b]), spatial.motion_to_child(X_bc, a[b]), J
-
-
-def _one_contact(model, contacts, k, Xw, v, a, J_world):
-    """(J (d, nv), gamma (d,)) of contact k (module notes) from the world transforms ``Xw``,
-    the body twists ``v`` and accelerations ``a`` at ``qdd = 0`` and the dof axes ``J_world``
-    (nv, 6) in the world, all computed once for every contact. As Pinocchio's
-    ``getConstraintJacobian`` and the drift of ``constraintDynamics``: frame c1 is the target
-    (with its offset), c2 the placement held in the other's frame; velocities relative,
-    ``c1`` minus ``c2``, in c1's coordinates (``"local"``) or world axes at c1."""
-    d, ref, other = contacts.types[k], contacts.references[k], contacts.others[k]
-    dtype = Xw[0].dtype
+def _frames(model, contacts, k, kin):
+    """``((b1, X_wc1), (b2, X_wc2))`` of contact k in ``kin``'s frame: c1 its target (with its
+    offset) on body b1, c2 the placement it is held at in its other's body b2 (-1: the
+    world)."""
+    dtype = kin.R.dtype
     held = (contacts.rotation[k].astype(dtype), contacts.translation[k].astype(dtype))
+    Xw = (kin.R, kin.p)
     b1, _, X_b1c1 = _target_pose(model, Xw, contacts.targets[k],
                                  contacts.offset[k].astype(dtype))
-    (R1, p1), V1, A1, J1 = _side(model, b1, X_b1c1, Xw, v, a, J_world)
-    if other is None:
+    if contacts.others[k] is None:
         b2, X_b2c2 = -1, held
     else:
-        b2, _, X_b2o = _target_pose(model, Xw, other, None)
+        b2, _, X_b2o = _target_pose(model, Xw, contacts.others[k], None)
         X_b2c2 = spatial.compose(X_b2o, held)
-    X_wc2, V2, A2, J2 = _side(model, b2, X_b2c2, Xw, v, a, J_world)
-    R2, p2 = X_wc2
-    R_rel, p_rel = spatial.transpose(R1) @ R2, spatial.matvec(spatial.transpose(R1), p2 - p1)
+    return (b1, KD.placement(kin, b1, X_b1c1)), (b2, KD.placement(kin, b2, X_b2c2))
+
+
+def _rates(contacts, k, X1, V1, A1, X2, V2, A2):
+    """``(velocity, acceleration)`` (d,) each of contact k (module notes) from its frames'
+    placements ``X1``, ``X2`` and their bodies' world twists ``V`` and spatial accelerations
+    ``A`` (zero for the world): ``velocity = Jc qd``, the relative twist in the contact's
+    reference, and ``acceleration = Jc qdd + gamma``, its derivative minus the Baumgarte term.
+    As Pinocchio's ``getConstraintJacobian`` and the drift of ``constraintDynamics``:
+    velocities relative, c1 minus c2, in c1's coordinates (``"local"``) or world axes at c1;
+    a point's acceleration is its classical one. Linear in ``(V, A)`` at fixed placements
+    but for ``kp``, ``kd`` and the classical and ``"local"`` terms, so ``Jc``'s rows are the
+    velocity at ``V = S_j``."""
+    d, ref = contacts.types[k], contacts.references[k]
+    dtype = X1[0].dtype
     kp, kd = contacts.kp[k].astype(dtype), contacts.kd[k].astype(dtype)
-    rotate = lambda x: spatial.matvec(R_rel, x)
+    V1, A1 = spatial.motion_to_child(X1, V1), spatial.motion_to_child(X1, A1)
+    V2, A2 = spatial.motion_to_child(X2, V2), spatial.motion_to_child(X2, A2)
+    (R1, p1), (R2, p2) = X1, X2
+    R_rel, p_rel = spatial.transpose(R1) @ R2, spatial.matvec(spatial.transpose(R1), p2 - p1)
     if d == 3:
+        rotate = lambda x: spatial.matvec(R_rel, x)
         classical = lambda V, A: A[3:] + spatial.cross(V[:3], V[3:])
-        J = J1[:, 3:] - jax.vmap(rotate)(J2[:, 3:])
-        drift = classical(V1, A1) - rotate(classical(V2, A2))       # c1 coordinates
-        edot = V1[3:] - rotate(V2[3:])
-        out = drift - (kp * p_rel - kd * edot)                       # - (-kp e - kd edot)
+        velocity = V1[3:] - rotate(V2[3:])
+        acceleration = (classical(V1, A1) - rotate(classical(V2, A2))
+                        - (kp * p_rel - kd * velocity))       # - (-kp e - kd edot)
         if ref == "local_world_aligned":
-            J, out = jax.vmap(lambda x: spatial.matvec(R1, x))(J), spatial.matvec(R1, out)
-        return J.T, out
+            return spatial.matvec(R1, velocity), spatial.matvec(R1, acceleration)
+        return velocity, acceleration
     to_c1 = lambda m: spatial.motion_to_parent((R_rel, p_rel), m)   # c2 coordinates -> c1
     V2_c1 = to_c1(V2)
-    J = J1 - jax.vmap(to_c1)(J2)
-    edot = V1 - V2_c1
-    drift = A1 - to_c1(A2)
+    velocity = V1 - V2_c1
+    acceleration = A1 - to_c1(A2)
     if ref == "local":
-        drift = drift + spatial.cross_motion(edot, V2_c1)
-    out = drift - (kp * _log6(R_rel, p_rel) - kd * edot)              # e = -log6(c1Mc2)
+        acceleration = acceleration + spatial.cross_motion(velocity, V2_c1)
+    acceleration = acceleration - (kp * _log6(R_rel, p_rel) - kd * velocity)  # e = -log6
     if ref == "local_world_aligned":
         both = lambda x: jnp.concatenate([spatial.matvec(R1, x[:3]), spatial.matvec(R1, x[3:])])
-        J, out = jax.vmap(both)(J), both(out)
-    return J.T, out
+        return both(velocity), both(acceleration)
+    return velocity, acceleration
+
+
+def _body_motion(kin, b):
+    """(V, A) world twist and acceleration of body ``b`` (zero for the world, ``b < 0``)."""
+    if b < 0:
+        zero = jnp.zeros(6, kin.v.dtype)
+        return zero, zero
+    return kin.v[b], kin.a[b]
+
+
+def _one_row_block(model, contacts, k, kin):
+    """``(Jc rows (d, nv), rate (d,))`` of contact k (``_contact_rows``)."""
+    support = jnp.asarray(tree.dof_support(model), kin.S.dtype)
+    (b1, X1), (b2, X2) = _frames(model, contacts, k, kin)
+    moves = lambda b: support[:, b][:, None] if b >= 0 else jnp.zeros_like(support[:, :1])
+    velocity = lambda V1, V2: _rates(contacts, k, X1, V1, V1, X2, V2, V2)[0]
+    J = jax.vmap(velocity)(moves(b1) * kin.S, moves(b2) * kin.S).T
+    return J, _rates(contacts, k, X1, *_body_motion(kin, b1), X2, *_body_motion(kin, b2))[1]
+
+
+def _contact_rows(model, contacts, kin):
+    """``(Jc (m, nv), rates (m,))`` from one kinematics pass: ``rates`` the contacts'
+    ``acceleration`` (``_rates``) at ``kin``'s accelerations (``gamma`` at ``qdd = 0``)."""
+    parts = [_one_row_block(model, contacts, k, kin) for k in range(len(contacts.targets))]
+    return jnp.concatenate([J for J, _ in parts]), jnp.concatenate([r for _, r in parts])
 
 
 def _stacked(model, q, qd, contacts):
-    """(Jc (m, nv), gamma (m,)): one kinematics and one velocity pass for every contact."""
+    """(Jc (m, nv), gamma (m,)): one kinematics pass for every contact."""
     q, qd = check_state(model, q=q, qd=qd)
-    Xw = world_transforms(model, parent_transforms(model, q))
-    dtype = Xw[0].dtype
-    _, _, v, a = body_motion(model, q, qd, jnp.zeros_like(qd), gravity=jnp.zeros(3, dtype))
-    J_world = dof_axes(model, Xw)
-    parts = [_one_contact(model, contacts, k, Xw, v, a, J_world)
-             for k in range(len(contacts.targets))]
-    return jnp.concatenate([J for J, _ in parts]), jnp.concatenate([g for _, g in parts])
+    kin = KD.kinematics_pass(model, q, qd, jnp.zeros_like(qd), centred=True)
+    return _contact_rows(model, contacts, kin)
 
 
 @jax.jit
@@ -547,20 +563,85 @@ def _impulse_implicit_jvp(primals, tangents):
     return (qd_plus, impulse), _implicit_tangents(model, q, contacts, damping, dr1, dr2)
 
 
-def _contact_partials(model, q, qd, contacts, rows, force, velocity, acceleration=None):
-    """d/dq (tangent) of ``Jc^T force`` (nv, nv) and of the active rows of ``Jc velocity`` (+
-    ``gamma(q, qd)`` when ``acceleration`` is set: ``velocity`` is then ``qdd``) (m, nv), and
-    the latter's d/dqd (m, nv): one forward-mode pass through the contact kinematics."""
+def _contact_partials(model, kin, contacts, rows, force, rate="acceleration"):
+    """The contact terms of the constrained dynamics' derivatives, from the analytical
+    kinematics derivatives (``jaxdyn.kinematics_derivatives``) at ``kin`` (centred; its
+    velocities and accelerations those ``rate`` is taken at):
 
-    def terms(dq, qd):
-        J, gamma = _stacked(model, integrate_configuration(model, q, dq, 1.0), qd, contacts)
-        J = jnp.where(rows[:, None], J, 0.0)
-        rate = J @ velocity + (jnp.where(rows, gamma, 0.0) if acceleration else 0.0)
-        return J.T @ force, rate
+    * ``d(Jc^T force)/dq`` (nv, nv): ``Jc^T force = S^T F`` with ``F_j`` (nv, 6) the world
+      wrenches ``W`` of the contacts dof j moves, so column j is ``S_j . (S_j' x* F_j')`` (for
+      the dofs j' that j moves: ``dS_j'/dq_j = S_j x S_j'``) plus ``S_j' . dF_j'/dq_j``;
+    * ``d rate/dq`` and ``d rate/dqd`` (m, nv) of the active rows of ``rate``, the contacts'
+      ``"acceleration"`` (``Jc qdd + gamma``) or ``"velocity"`` (``Jc qd``).
 
-    (dJtf_dq, _), (drate_dq, drate_dqd) = jax.jacfwd(terms, argnums=(0, 1))(
-        jnp.zeros_like(qd), qd)
-    return dJtf_dq, drate_dq, drate_dqd
+    Each is the jvp of one contact's small function of its two frames along every dof's
+    tangent (``_one_contact_partials``), no pass over the tree."""
+    S = kin.S
+    bodies = tuple(sorted({b for k in range(len(contacts.targets))
+                           for b, _ in _frames(model, contacts, k, kin) if b >= 0}))
+    tangents = KD.body_tangents(model, kin, bodies) if bodies else None
+    force = jnp.where(rows, force, 0.0)
+    starts = np.cumsum((0,) + contacts.types)
+    parts = [_one_contact_partials(model, kin, contacts, k, force[starts[k]:starts[k + 1]],
+                                   rate, bodies, tangents)
+             for k in range(len(contacts.targets))]
+    F = sum(p[0] for p in parts)
+    Y = jax.vmap(spatial.cross_force)(S, F)                       # S_j' x* F_j'
+    ancestry = jnp.asarray(tree.dof_ancestry(model).T, S.dtype)  # [j', j]: j moves j'
+    dJtf_dq = ancestry * (Y @ S.T) + sum(p[1] for p in parts)
+    d_rate_dq = jnp.where(rows[:, None], jnp.concatenate([p[2] for p in parts]), 0.0)
+    d_rate_dqd = jnp.where(rows[:, None], jnp.concatenate([p[3] for p in parts]), 0.0)
+    return dJtf_dq, d_rate_dq, d_rate_dqd
+
+
+def _side_tangents(kin, b, X, bodies, tangents):
+    """Tangents along every dof of a contact side on body ``b`` at placement ``X``:
+    ``((dR, dp), (dv_dq, da_dq, dv_dqd, da_dqd))``, leading axis nv (zero for the world)."""
+    nv = kin.S.shape[0]
+    if b < 0:
+        zero = jnp.zeros((nv, 6), kin.S.dtype)
+        return (jnp.zeros((nv, 3, 3), zero.dtype), jnp.zeros((nv, 3), zero.dtype)), (zero,) * 4
+    dX, *motion = (t[:, bodies.index(b)] for t in tangents)
+    return jax.vmap(KD.placement_tangent, in_axes=(None, 0))(X, dX), tuple(motion)
+
+
+def _one_contact_partials(model, kin, contacts, k, lam, rate, bodies, tangents):
+    """Contact k's share of ``_contact_partials``: ``(F (nv, 6), S_j' . dF_j'/dq_j (nv, nv),
+    d rate/dq (d, nv), d rate/dqd (d, nv))``."""
+    dtype = kin.S.dtype
+    support = np.asarray(tree.dof_support(model))
+    (b1, X1), (b2, X2) = _frames(model, contacts, k, kin)
+    (dR1, dp1), (dv1, da1, dvd1, dad1) = _side_tangents(kin, b1, X1, bodies, tangents)
+    (dR2, dp2), (dv2, da2, dvd2, dad2) = _side_tangents(kin, b2, X2, bodies, tangents)
+
+    def wrenches(R1, p1, R2, p2):
+        """The world wrenches (6,) on body 1 and body 2 whose power on their twists is
+        ``lam . velocity``."""
+        def power(V1, V2):
+            return jnp.dot(lam, _rates(contacts, k, (R1, p1), V1, V1, (R2, p2), V2, V2)[0])
+        return jax.grad(power, argnums=(0, 1))(jnp.zeros(6, dtype), jnp.zeros(6, dtype))
+
+    placements = (X1[0], X1[1], X2[0], X2[1])
+    W = wrenches(*placements)
+    dW = KD.along(wrenches, placements, (dR1, dp1, dR2, dp2))          # (nv, 6) each
+    F = jnp.zeros((model.nv, 6), dtype)
+    S_dF = jnp.zeros((model.nv, model.nv), dtype)
+    for b, W_s, dW_s in ((b1, W[0], dW[0]), (b2, W[1], dW[1])):
+        if b >= 0:
+            m = jnp.asarray(support[:, b], dtype)[:, None]
+            F = F + m * W_s
+            S_dF = S_dF + m * (kin.S @ dW_s.T)
+
+    which = 0 if rate == "velocity" else 1
+
+    def rates(R1, p1, V1, A1, R2, p2, V2, A2):
+        return _rates(contacts, k, (R1, p1), V1, A1, (R2, p2), V2, A2)[which]
+
+    primals = (X1[0], X1[1], *_body_motion(kin, b1), X2[0], X2[1], *_body_motion(kin, b2))
+    zR, zp = jnp.zeros_like(dR1), jnp.zeros_like(dp1)
+    d_dq = KD.along(rates, primals, (dR1, dp1, dv1, da1, dR2, dp2, dv2, da2)).T
+    d_dqd = KD.along(rates, primals, (zR, zp, dvd1, dad1, zR, zp, dvd2, dad2)).T
+    return F, S_dF, d_dq, d_dqd
 
 
 def _kkt_solve(M, J, rows, delassus, r1, r2):
@@ -596,10 +677,10 @@ def constrained_forward_dynamics_derivatives(model: Model, q, qd, tau, contacts:
     q, qd, tau = check_state(model, q=q, qd=qd, tau=tau)
     qdd, lam = _constrained(model, q, qd, tau, contacts, damping)
     dID_dq, dID_dqd, M = _rnea_partials(model, q, qd, qdd, None)
-    J = contact_jacobian(model, q, contacts)
+    kin = KD.kinematics_pass(model, q, qd, qdd, centred=True)
+    J, _ = _contact_rows(model, contacts, kin)
     J, rows, delassus = _masked(contacts, J, damping)
-    dJtl_dq, dacc_dq, dacc_dqd = _contact_partials(model, q, qd, contacts, rows, lam, qdd,
-                                                   acceleration=True)
+    dJtl_dq, dacc_dq, dacc_dqd = _contact_partials(model, kin, contacts, rows, lam)
     nv, m = model.nv, J.shape[0]
     eye = jnp.eye(nv, dtype=M.dtype)
     r1 = jnp.concatenate([dID_dq - dJtl_dq, dID_dqd, -eye], axis=1)
@@ -630,10 +711,10 @@ def impulse_dynamics_derivatives(model: Model, q, qd_minus, contacts: Contacts,
     weightless = model.replace(gravity=jnp.zeros_like(model.gravity))
     zero = jnp.zeros_like(qd_minus)
     dMdv_dq, _, M = _rnea_partials(weightless, q, zero, qd_plus - qd_minus, None)
-    J = contact_jacobian(model, q, contacts)
+    kin = KD.kinematics_pass(model, q, qd_plus + restitution * qd_minus, zero, centred=True)
+    J, _ = _contact_rows(model, contacts, kin)
     J, rows, delassus = _masked(contacts, J, damping)
-    dJti_dq, dvel_dq, _ = _contact_partials(model, q, qd_minus, contacts, rows, impulse,
-                                            qd_plus + restitution * qd_minus)
+    dJti_dq, dvel_dq, _ = _contact_partials(model, kin, contacts, rows, impulse, "velocity")
     r1 = jnp.concatenate([dMdv_dq - dJti_dq, -M], axis=1)
     r2 = jnp.concatenate([dvel_dq, restitution * J], axis=1)
     dv, dimpulse = _kkt_solve(M, J, rows, delassus, r1, r2)
