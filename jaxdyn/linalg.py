@@ -15,6 +15,15 @@ unless the batch may be spread over several CPU devices (``jaxdyn.cores.spread_d
 
 All take one matrix (batch with ``jax.vmap``); a matrix that is not positive definite gives
 NaN, as LAPACK's factor does in JAX.
+
+``ltl_factor`` and ``ltl_solve`` are Featherstone's LTL^T factorisation (RBDA 6.5) of a matrix
+with a tree's sparsity, unrolled over its entries: with ``parents[k] < k`` each index's parent
+(-1 at a root), ``A = L^T L`` has ``L``'s row ``k`` nonzero only on ``k`` and its ancestors, so
+the factorisation and both triangular solves walk the tree and its structural zeros stay
+zeros (no fill-in): ``sum(depth^2) / 2`` products instead of ``n^3 / 6``. A mass matrix in dof
+order (``jaxdyn.tree.dof_parents``) is such a matrix; a dense one is a chain
+(``parents = (-1, 0, 1, ...)``). Pinocchio's ``cholesky::decompose`` uses the same sparsity
+(as ``U D U^T``).
 """
 
 from __future__ import annotations
@@ -83,3 +92,87 @@ def spd_solve(A, b):
     (``jax.scipy.linalg.cho_solve``), or by ``cholesky``/``cho_solve`` where the computation
     may run on several CPU devices at once (module notes)."""
     return factor_solve(spd_factor(A), b)
+
+
+def tree_ancestors(parents, k):
+    """The indices above ``k`` in the tree ``parents``, nearest first."""
+    out, i = [], parents[k]
+    while i >= 0:
+        out.append(i)
+        i = parents[i]
+    return out
+
+
+def chain(n: int) -> tuple[int, ...]:
+    """The tree of a dense n x n matrix for ``ltl_factor``: each index the parent of the next."""
+    return tuple(range(-1, n - 1))
+
+
+def ltl_factor(parents, entry):
+    """``L`` as a dict ``(k, i) -> entry`` (``i`` ``k`` or one of its ancestors) with
+    ``A = L^T L`` (module notes); ``entry(i, j)``: A's entries for ``j`` ``i`` or an ancestor
+    (scalars, or arrays of one shape)."""
+    n = len(parents)
+    L = {}
+    for k in range(n):
+        L[k, k] = entry(k, k)
+        for i in tree_ancestors(parents, k):
+            L[k, i] = entry(k, i)
+    for k in reversed(range(n)):
+        L[k, k] = jnp.sqrt(L[k, k])
+        above = tree_ancestors(parents, k)
+        for i in above:
+            L[k, i] = L[k, i] / L[k, k]
+        for a, i in enumerate(above):
+            for j in above[a:]:
+                L[i, j] = L[i, j] - L[k, i] * L[k, j]
+    return L
+
+
+def ltl_transpose_solve(parents, L, b):
+    """``y`` with ``L^T y = b`` (leaves first); ``b``: a list of n rows (scalars or arrays)."""
+    y = list(b)
+    for i in reversed(range(len(parents))):
+        y[i] = y[i] / L[i, i]
+        for j in tree_ancestors(parents, i):
+            y[j] = y[j] - L[i, j] * y[i]
+    return y
+
+
+def ltl_lower_solve(parents, L, y):
+    """``x`` with ``L x = y`` (roots first); ``y``: a list of n rows."""
+    x = [None] * len(parents)
+    for i in range(len(parents)):
+        s = y[i]
+        for j in tree_ancestors(parents, i):
+            s = s - L[i, j] * x[j]
+        x[i] = s / L[i, i]
+    return x
+
+
+def ltl_solve(parents, A, b):
+    """``A^-1 b`` by ``A = L^T L``: ``A`` as ``ltl_factor``'s ``entry``, ``b`` a list of n
+    rows; returns the list of the rows of the solution."""
+    L = ltl_factor(parents, A)
+    return ltl_lower_solve(parents, L, ltl_transpose_solve(parents, L, b))
+
+
+class TreeFactor:
+    """``A = L^T L`` of an (n, n) array ``A`` with the sparsity of ``parents`` (module notes),
+    for solves with array right-hand sides of n rows, inside one traced function."""
+
+    def __init__(self, A, parents):
+        self.parents = tuple(parents)
+        self.L = ltl_factor(self.parents, lambda i, j: A[i, j])
+
+    def half(self, B):
+        """``L^-T B`` (n, ...): ``A^-1 = L^-1 L^-T``, so ``B^T A^-1 B = half(B)^T half(B)``."""
+        return jnp.stack(ltl_transpose_solve(self.parents, self.L, list(B)))
+
+    def finish(self, Y):
+        """``L^-1 Y`` (n, ...): ``A^-1 B = finish(half(B))``."""
+        return jnp.stack(ltl_lower_solve(self.parents, self.L, list(Y)))
+
+    def solve(self, B):
+        """``A^-1 B`` (n, ...)."""
+        return self.finish(self.half(B))

@@ -197,3 +197,19 @@ def dof_ancestry(model: Model) -> np.ndarray:
     """(nv, nv) boolean ``A[k, l]``: dof ``k``'s body is dof ``l``'s body or an ancestor of
     it (dof ``k`` moves what dof ``l`` moves)."""
     return dof_support(model)[:, joint_layout(model).dof_body]
+
+
+def dof_parents(model: Model) -> tuple[int, ...]:
+    """The dof tree: each dof's parent dof, the previous dof of its joint or else the last
+    dof of its body's parent (-1 at a root); in dof order ancestors come first, so this is the
+    sparsity of ``M`` for ``jaxdyn.linalg.ltl_factor``."""
+    parents, last = [], {}
+    for b in range(model.nbodies):
+        sl = model.v_slice(b)
+        p = model.parents[b]
+        prev = last.get(p, -1) if p >= 0 else -1
+        for k in range(sl.start, sl.stop):
+            parents.append(prev)
+            prev = k
+        last[b] = prev
+    return tuple(parents)

@@ -221,12 +221,12 @@ def test_identities_and_inactive_contacts(robot):
     np.testing.assert_allclose(J @ qdd + gamma, 0.0, atol=1e-9)
     lhs = jaxdyn.mass_matrix(model, q) @ qdd + jaxdyn.bias_forces(model, q, qd)
     np.testing.assert_allclose(lhs, tau + J.T @ lam, atol=1e-9)
-    # no active contact: forward_dynamics (the same ABA, compiled inside the larger program:
-    # measured within 2e-15 relative, not always bitwise) and zero forces, exactly
+    # no active contact: forward_dynamics (by M's sparse factor where forward_dynamics is
+    # the ABA: measured within 1.4e-14 relative) and zero forces, exactly
     off = cs.replace(active=jnp.zeros(len(targets), bool))
     qdd0, lam0 = C.constrained_forward_dynamics(model, q, qd, tau, off)
     fd = jaxdyn.forward_dynamics(model, q, qd, tau)
-    np.testing.assert_allclose(qdd0, fd, rtol=0, atol=1e-14 * float(jnp.max(jnp.abs(fd))))
+    np.testing.assert_allclose(qdd0, fd, rtol=0, atol=1e-13 * float(jnp.max(jnp.abs(fd))))
     np.testing.assert_array_equal(lam0, 0.0)
     # a batch mixing schedules equals the states one by one
     schedules = jnp.asarray([[True] * len(targets), [False] * len(targets),

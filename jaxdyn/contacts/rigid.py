@@ -58,7 +58,7 @@ from .. import compute, cores, linalg, spatial, tree
 from .. import kinematics_derivatives as KD
 from ..checks import check_state
 from ..derivatives import _rnea_partials
-from ..dynamics import forward_dynamics, inverse_dynamics, mass_matrix
+from ..dynamics import bias_forces, inverse_dynamics, mass_matrix
 from ..jacobians import _resolve, _target_motion, _target_pose
 from ..kinematics import parent_transforms, world_transforms
 from ..model import Model
@@ -402,12 +402,11 @@ def contact_drift(model: Model, q, qd, contacts: Contacts):
     return _stacked(model, q, qd, contacts)[1]
 
 
-def _solve(A, b):
-    """``A^-1 b`` (A symmetric positive definite) by ``jaxdyn.linalg``'s plain-JAX Cholesky,
-    never LAPACK's: ``jax.jacfwd`` under ``jax.vmap`` through LAPACK's factor and solves
-    (``impulse_dynamics``, Solo12, B = 120, jaxlib 0.10.2) hangs on its second call; the
-    plain solve takes 0.27 s there (docs/notes/contacts.md)."""
-    return linalg.cho_solve(linalg.cholesky(A), b)
+def _factor(model, M):
+    """``M = L^T L`` by the tree's sparse factorisation (``jaxdyn.linalg.TreeFactor``: plain
+    JAX, no LAPACK, whose batched factor under ``jax.jacfwd`` and ``jax.vmap`` hung on its
+    second call, docs/notes/contacts.md; and unlike a dense Cholesky it walks the tree)."""
+    return linalg.TreeFactor(M, tree.dof_parents(model))
 
 
 #: The proximal iterations of the Delassus solve, by dtype: the relative regularisation mu
@@ -418,17 +417,18 @@ PROXIMAL = {np.dtype(np.float32): (1e-4, 8), np.dtype(np.float64): (1e-9, 4)}
 def _delassus_solve(D, rhs):
     """``lam`` with ``D lam = rhs`` for D (m, m) symmetric positive SEMI-definite, by proximal
     iterations ``(D + mu) lam_(k+1) = rhs + mu lam_k`` from ``lam_0 = 0`` (Pinocchio's
-    ``ProximalSettings``): one Cholesky factor of ``D + mu``, which exists when D is singular
-    (redundant contacts), where they converge to the least-norm solution; otherwise to
-    ``D^-1 rhs``, each iteration shrinking the error by ``mu / (sigma + mu)`` for every
-    eigenvalue sigma of D. Linear in ``rhs``, so tangents take the same solve."""
+    ``ProximalSettings``): one factor of ``D + mu`` (``linalg.TreeFactor`` of a chain, a
+    dense factor unrolled), which exists when D is singular (redundant contacts), where they
+    converge to the least-norm solution; otherwise to ``D^-1 rhs``, each iteration shrinking
+    the error by ``mu / (sigma + mu)`` for every eigenvalue sigma of D. Linear in ``rhs``, so
+    tangents take the same solve."""
     mu_rel, iterations = PROXIMAL.get(np.dtype(D.dtype), PROXIMAL[np.dtype(np.float64)])
     m = D.shape[0]
     mu = mu_rel * jnp.trace(D) / m
-    L = linalg.cholesky(D + mu * jnp.eye(m, dtype=D.dtype))
-    lam = linalg.cho_solve(L, rhs)
+    F = linalg.TreeFactor(D + mu * jnp.eye(m, dtype=D.dtype), linalg.chain(m))
+    lam = F.solve(rhs)
     for _ in range(iterations - 1):
-        lam = linalg.cho_solve(L, rhs + mu * lam)
+        lam = F.solve(rhs + mu * lam)
     return lam
 
 
@@ -450,9 +450,12 @@ def constrained_forward_dynamics(model: Model, q, qd, tau, contacts: Contacts, d
     for the active contacts (``lam`` = 0 for the others); Pinocchio's ``constraintDynamics``
     (and ``forwardDynamics(model, data, q, v, tau, J, gamma, damping)``).
 
-    ``qdd = a0 + M^-1 Jc^T lam`` with ``a0 = forward_dynamics(q, qd, tau)`` and
+    ``qdd = a0 + M^-1 Jc^T lam`` with ``a0 = M^-1 (tau - h)`` (``forward_dynamics``) and
     ``(Jc M^-1 Jc^T + damping) lam = -(gamma + Jc a0)``, so no active contact gives
-    ``forward_dynamics`` (to the last bit) and ``lam = 0``.
+    ``forward_dynamics`` (to rounding) and ``lam = 0``. M (CRBA) is factored once as
+    ``L^T L`` with the tree's sparsity (``jaxdyn.linalg.TreeFactor``), for ``a0`` and the
+    Delassus matrix ``(L^-T Jc^T)^T (L^-T Jc^T)``, as Pinocchio's ``constraintDynamics`` does
+    with its sparse contact Cholesky.
 
     Derivatives (in the state, ``tau``, the model's and the contacts' numbers) are those of
     the implicit function: the tangents of the residuals ``ID(q, qd, qdd) - tau - Jc^T lam``
@@ -463,22 +466,33 @@ def constrained_forward_dynamics(model: Model, q, qd, tau, contacts: Contacts, d
 
 
 def _constrained(model, q, qd, tau, contacts, damping):
-    return constrain(model, q, qd, forward_dynamics(model, q, qd, tau), mass_matrix(model, q),
-                     contacts, damping)
+    """``(qdd, lam)`` by the CRBA, the RNEA's bias and one sparse factor of M shared by the
+    unconstrained accelerations and the Delassus matrix (docs/contacts.md, "How it is
+    solved")."""
+    M = mass_matrix(model, q)
+    F = _factor(model, M)
+    a0 = F.solve(tau - bias_forces(model, q, qd))
+    return _constrain_factored(model, q, qd, a0, F, contacts, damping)
 
 
 def constrain(model: Model, q, qd, a0, M, contacts: Contacts, damping=0.0):
     """``(qdd, lam)`` of the contacts from the unconstrained accelerations ``a0`` (nv,) of an
-    inertia ``M`` (nv, nv): ``M qdd = M a0 + Jc^T lam``, ``Jc qdd + gamma + damping lam = 0``
-    on the active contacts. ``constrained_forward_dynamics`` is this with ``forward_dynamics``
-    and ``mass_matrix``; ``jaxdyn.step`` passes MuJoCo's implicitly damped ``M + dt D``.
-    Derivatives: JAX's through the solves."""
+    inertia ``M`` (nv, nv) with the tree's sparsity: ``M qdd = M a0 + Jc^T lam``,
+    ``Jc qdd + gamma + damping lam = 0`` on the active contacts. ``constrained_forward_dynamics``
+    is this with ``forward_dynamics`` and ``mass_matrix``; ``jaxdyn.step`` passes MuJoCo's
+    implicitly damped ``M + dt D``. Derivatives: JAX's through the solves."""
+    return _constrain_factored(model, q, qd, a0, _factor(model, M), contacts, damping)
+
+
+def _constrain_factored(model, q, qd, a0, F, contacts, damping):
+    """``constrain`` with M's factor ``F``: ``Y = L^-T Jc^T``, the Delassus matrix ``Y^T Y``,
+    ``qdd = a0 + L^-1 Y lam``."""
     J, gamma = _stacked(model, q, qd, contacts)
     J, rows, delassus = _masked(contacts, J, damping)
-    Minv_Jt = _solve(M, J.T)
+    Y = F.half(J.T)
     rhs = jnp.where(rows, -(gamma + J @ a0), 0.0)
-    lam = _delassus_solve(delassus(J @ Minv_Jt), rhs)
-    return a0 + Minv_Jt @ lam, lam
+    lam = _delassus_solve(delassus(Y.T @ Y), rhs)
+    return a0 + F.finish(Y @ lam), lam
 
 
 @jax.custom_jvp
@@ -510,11 +524,11 @@ def _implicit_tangents(model, q, contacts, damping, dr1, dr2):
     dynamics (x = qdd) and of impacts (x = qd_plus)."""
     J = contact_jacobian(model, q, contacts)
     J, rows, delassus = _masked(contacts, J, damping)
-    M = mass_matrix(model, q)
-    Minv_Jt = _solve(M, J.T)
-    Minv_dr1 = _solve(M, -dr1)  # apart: the tangents' part must stay linear
-    dlam = _delassus_solve(delassus(J @ Minv_Jt), jnp.where(rows, -dr2 - J @ Minv_dr1, 0.0))
-    return Minv_dr1 + Minv_Jt @ dlam, dlam
+    F = _factor(model, mass_matrix(model, q))
+    Y = F.half(J.T)
+    Minv_dr1 = F.solve(-dr1)  # apart: the tangents' part must stay linear
+    dlam = _delassus_solve(delassus(Y.T @ Y), jnp.where(rows, -dr2 - J @ Minv_dr1, 0.0))
+    return Minv_dr1 + F.finish(Y @ dlam), dlam
 
 
 @jax.jit
@@ -533,11 +547,11 @@ def impulse_dynamics(model: Model, q, qd_minus, contacts: Contacts, restitution=
 def _impulse(model, q, qd_minus, contacts, restitution, damping):
     J = contact_jacobian(model, q, contacts)
     J, rows, delassus = _masked(contacts, J, damping)
-    M = mass_matrix(model, q)
-    Minv_Jt = _solve(M, J.T)
+    F = _factor(model, mass_matrix(model, q))
+    Y = F.half(J.T)
     rhs = jnp.where(rows, -(1.0 + restitution) * (J @ qd_minus), 0.0)
-    impulse = _delassus_solve(delassus(J @ Minv_Jt), rhs)
-    return qd_minus + Minv_Jt @ impulse, impulse
+    impulse = _delassus_solve(delassus(Y.T @ Y), rhs)
+    return qd_minus + F.finish(Y @ impulse), impulse
 
 
 @jax.custom_jvp
@@ -644,16 +658,17 @@ def _one_contact_partials(model, kin, contacts, k, lam, rate, bodies, tangents):
     return F, S_dF, d_dq, d_dqd
 
 
-def _kkt_solve(M, J, rows, delassus, r1, r2):
+def _kkt_solve(F, J, rows, delassus, r1, r2):
     """``(dx (nv, k), dlam (m, k))`` solving ``[[M, -Jc^T], [Jc, damping]] [dx; dlam] =
-    -[r1; r2]`` on the active rows (inactive: ``dlam = 0``), one factor of M and of the
-    Delassus matrix."""
+    -[r1; r2]`` on the active rows (inactive: ``dlam = 0``), with M's factor ``F`` and one
+    factor of the Delassus matrix."""
     m = J.shape[0]
-    both = _solve(M, jnp.concatenate([J.T, -r1], axis=1))
-    Minv_Jt, Minv_r1 = both[:, :m], both[:, m:]
-    dlam = _delassus_solve(delassus(J @ Minv_Jt),
+    half = F.half(jnp.concatenate([J.T, -r1], axis=1))
+    Y = half[:, :m]
+    Minv_r1 = F.finish(half[:, m:])
+    dlam = _delassus_solve(delassus(Y.T @ Y),
                             jnp.where(rows[:, None], -r2 - J @ Minv_r1, 0.0))
-    return Minv_r1 + Minv_Jt @ dlam, dlam
+    return Minv_r1 + F.finish(Y @ dlam), dlam
 
 
 @jax.jit
@@ -685,7 +700,7 @@ def constrained_forward_dynamics_derivatives(model: Model, q, qd, tau, contacts:
     eye = jnp.eye(nv, dtype=M.dtype)
     r1 = jnp.concatenate([dID_dq - dJtl_dq, dID_dqd, -eye], axis=1)
     r2 = jnp.concatenate([dacc_dq, dacc_dqd, jnp.zeros((m, nv), M.dtype)], axis=1)
-    dqdd, dlam = _kkt_solve(M, J, rows, delassus, r1, r2)
+    dqdd, dlam = _kkt_solve(_factor(model, M), J, rows, delassus, r1, r2)
     return (dqdd[:, :nv], dqdd[:, nv:2 * nv], dqdd[:, 2 * nv:],
             dlam[:, :nv], dlam[:, nv:2 * nv], dlam[:, 2 * nv:])
 
@@ -717,7 +732,7 @@ def impulse_dynamics_derivatives(model: Model, q, qd_minus, contacts: Contacts,
     dJti_dq, dvel_dq, _ = _contact_partials(model, kin, contacts, rows, impulse, "velocity")
     r1 = jnp.concatenate([dMdv_dq - dJti_dq, -M], axis=1)
     r2 = jnp.concatenate([dvel_dq, restitution * J], axis=1)
-    dv, dimpulse = _kkt_solve(M, J, rows, delassus, r1, r2)
+    dv, dimpulse = _kkt_solve(_factor(model, M), J, rows, delassus, r1, r2)
     nv = model.nv
     return dv[:, :nv], dv[:, nv:], dimpulse[:, :nv], dimpulse[:, nv:]
 
@@ -732,7 +747,7 @@ def kkt_inverse(model: Model, q, contacts: Contacts, damping=0.0):
     J = contact_jacobian(model, q, contacts)
     J, rows, delassus = _masked(contacts, J, damping)
     M = mass_matrix(model, q)
-    Minv = _solve(M, jnp.eye(model.nv, dtype=M.dtype))
+    Minv = _factor(model, M).solve(jnp.eye(model.nv, dtype=M.dtype))
     Minv_Jt = Minv @ J.T
     Dinv = _delassus_solve(delassus(J @ Minv_Jt), jnp.eye(J.shape[0], dtype=M.dtype))
     top_left = Minv - Minv_Jt @ Dinv @ Minv_Jt.T

@@ -11,8 +11,7 @@ solves walk the tree and the structural zeros of ``M`` stay zeros (no fill-in).
 
 from __future__ import annotations
 
-import jax.numpy as jnp
-
+from ...linalg import ltl_solve
 from ...model import FREE, Model
 from .crba import crba_columns
 from .programs import run, states, wrenches
@@ -32,46 +31,6 @@ def dof_parents(top: Topology) -> tuple[int, ...]:
         for k in range(1, n):
             parents[o + k] = o + k - 1
     return tuple(parents)
-
-
-def _ancestors(parents, k):
-    """The dofs above ``k``, nearest first."""
-    out, i = [], parents[k]
-    while i >= 0:
-        out.append(i)
-        i = parents[i]
-    return out
-
-
-def ltl_solve(parents, M, b):
-    """``M^-1 b`` by ``M = L^T L`` (module notes). ``M``: ``(i, j) -> entry`` for ``j`` ``i``
-    or an ancestor of it; ``b``: the list of the right-hand side."""
-    n = len(b)
-    L = {}
-    for k in range(n):
-        L[k, k] = M(k, k)
-        for i in _ancestors(parents, k):
-            L[k, i] = M(k, i)
-    for k in reversed(range(n)):
-        L[k, k] = jnp.sqrt(L[k, k])
-        above = _ancestors(parents, k)
-        for i in above:
-            L[k, i] = L[k, i] / L[k, k]
-        for a, i in enumerate(above):
-            for j in above[a:]:
-                L[i, j] = L[i, j] - L[k, i] * L[k, j]
-    y = list(b)  # L^T y = b, leaves first
-    for i in reversed(range(n)):
-        y[i] = y[i] / L[i, i]
-        for j in _ancestors(parents, i):
-            y[j] = y[j] - L[i, j] * y[i]
-    x = [None] * n  # L x = y, roots first
-    for i in range(n):
-        s = y[i]
-        for j in _ancestors(parents, i):
-            s = s - L[i, j] * x[j]
-        x[i] = s / L[i, i]
-    return x
 
 
 def cholesky_columns(top: Topology, param, q, qd, tau, f_ext=None):
