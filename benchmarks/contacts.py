@@ -193,17 +193,24 @@ def run(args) -> list[dict]:
     return rows
 
 
-def markdown(rows: list[dict], batch: int, machine_record: dict | None = None) -> str:
+def markdown(rows: list[dict], batch: int, machine_record: dict | None = None,
+             cores: int | None = None) -> str:
     """jaxdyn (float32 / float64) and Pinocchio (float64), µs per state at ``batch``, with
-    jaxdyn's speed-up over Pinocchio."""
+    jaxdyn's speed-up over Pinocchio on one core and on ``cores`` (default: jaxdyn's devices)
+    cores, its one-core time divided by their number (Pinocchio's contact functions have no
+    parallel form in Python)."""
+    cores = cores or jax.device_count()
     at = [r for r in rows if r["batch"] == batch]
     pick = lambda lib, robot, kernel, dtype: next(
         (r for r in at if (r["library"], r["robot"], r["kernel"], r["dtype"]) ==
          (lib, robot, kernel, dtype)), None)
     lines = [f"Machine: {machine_line(machine_record)}.", "",
-             f"B = {batch}, µs per state (jaxdyn on every core; Pinocchio one call per state).",
+             f"B = {batch}, µs per state (jaxdyn on every core; Pinocchio one call per state on "
+             "one core; the last column against Pinocchio on as many cores, its time divided "
+             "by their number).",
              "", "| robot | contacts | kernel | jaxdyn float32 | jaxdyn float64 | Pinocchio | "
-             "x Pinocchio (f32 / f64) |", "|---|---|---|---|---|---|---|"]
+             "x Pinocchio (f32 / f64) | x Pinocchio, same cores (f32 / f64) |",
+             "|---|---|---|---|---|---|---|---|"]
     robots = list(dict.fromkeys(r["robot"] for r in at))
     for robot in robots:
         for kernel in KERNELS:
@@ -211,10 +218,11 @@ def markdown(rows: list[dict], batch: int, machine_record: dict | None = None) -
             ours = [pick("jaxdyn", robot, kernel, d) for d in ("float32", "float64")]
             if p is None or None in ours:
                 continue
-            speed = " / ".join(f"{p['per_state_us'] / r['per_state_us']:.2f}x" for r in ours)
+            speed = lambda n, p=p, ours=ours: " / ".join(
+                f"{p['per_state_us'] / n / r['per_state_us']:.2f}x" for r in ours)
             lines.append(f"| {robot} | {p['contacts']} | {NAMES[kernel]} | "
                          f"{ours[0]['per_state_us']:.3g} | {ours[1]['per_state_us']:.3g} | "
-                         f"{p['per_state_us']:.3g} | {speed} |")
+                         f"{p['per_state_us']:.3g} | {speed(1)} | {speed(cores)} |")
     return "\n".join(lines)
 
 

@@ -12,6 +12,7 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from models import get, random_state
 
 #: Relative tolerances per dtype for comparisons with references.
@@ -99,3 +100,10 @@ def initial_state(model, seed=0, scale=0.5):
     """(q, qd) of ``random_state``, as jax arrays in the model's dtype."""
     q, qd, _, _ = random_state(model, seed, scale)
     return jnp.asarray(q, model.dtype), jnp.asarray(qd, model.dtype)
+
+
+def fast_first(params, n: int = 1) -> list:
+    """``params`` (pytest.param objects) with all but the first ``n`` marked slow: ``make
+    test`` runs every case, ``make test-fast`` one (or ``n``) per kind."""
+    return [p if k < n else pytest.param(*p.values, id=p.id, marks=(*p.marks, pytest.mark.slow))
+            for k, p in enumerate(params)]

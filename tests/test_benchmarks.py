@@ -5,6 +5,8 @@ import ast
 import os
 import sys
 
+import pytest
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
@@ -51,6 +53,7 @@ def test_machine_record():
     assert run.markdown([row]).startswith("Device: cpu.")
 
 
+@pytest.mark.slow  # the world's physics is tests/test_world.py's; this is the script
 def test_world_benchmark_quick(tmp_path):
     """``benchmarks.world --quick`` on the quadruped (jaxdyn and MuJoCo C, on 1 and on every
     thread): every row, finite numbers, jaxdyn's float64 rollout within 1e-5 of MuJoCo's."""

@@ -384,6 +384,7 @@ FOUR_BAR = """<mujoco model="four_bar">
 </mujoco>"""
 
 
+@pytest.mark.slow  # make test-fast: its kind is checked by the tests above
 def test_mujoco_loop_closures(tmp_path):
     """A four-bar linkage from MJCF: its connect constraint keeps the loop closed (to 1e-6 m
     over 1 s of RK4 while the crank turns twice; 1 m apart without it) and follows MuJoCo's
@@ -545,6 +546,7 @@ def test_batched_jacobian_of_impacts_does_not_hang(tmp_path):
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-2000:]
 
 
+@pytest.mark.slow  # make test-fast: its kind is checked by the tests above
 def test_implicit_derivatives_equal_autodiff_through_the_solve():
     """The custom JVP (implicit function theorem on the two residuals) against JAX's forward
     and reverse mode through the plain computation, in q, qd, tau, the masses, kp, damping;
@@ -572,6 +574,7 @@ def test_implicit_derivatives_equal_autodiff_through_the_solve():
         np.testing.assert_allclose(a, b, rtol=1e-8, atol=1e-8 * float(jnp.max(jnp.abs(b))))
 
 
+@pytest.mark.slow  # make test-fast: its kind is checked by the tests above
 def test_rollout_holds_contacts_and_impacts_at_activation():
     """Solo12 with all four feet held (Baumgarte), feet at rest at the start: a rollout keeps
     them where they were held; with a schedule, a foot that becomes active stops

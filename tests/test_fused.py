@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import assert_close
+from helpers import assert_close, fast_first
 from models import chain_tree, get, robots, stacked_states
 
 import jaxdyn
@@ -28,19 +28,19 @@ XLA_TOO = {"planar_2r", "chain_two_free"}
 #: The mass matrix's unrolled program grows with dofs times depth (Talos': over 8 minutes to
 #: compile here); its paths (free roots, branches at the root, mid-chain and at a free base,
 #: prismatic and revolute joints) are swept on these robots.
-MASS_CASES = robots("chain_paths", dtypes="both") + [
+MASS_CASES = robots("chain_paths", dtypes="both") + fast_first([
     pytest.param("planar_2r", np.float32, id="planar_2r-float32"),
-    pytest.param("panda", np.float64, id="panda-float64")]
+    pytest.param("panda", np.float64, id="panda-float64")])
 
 
 #: Forward dynamics, on the trees that take every path of the unrolled ABA (1-dof roots,
 #: branches, a free root's 6x6 solve, two free roots, prismatic joints) and on two arms. The
 #: generated ABA compiles more slowly than the RNEA on XLA's CPU (panda_urdf: 4.5 s at the
 #: test flags, 2.5x its ID's). The Pallas kernel, interpreted, on one tree in each dtype.
-FD_CASES = [pytest.param(k, d, id=f"{k}-{d.__name__}") for k, d in (
-    ("chain_branchy", np.float64), ("chain_floating", np.float64), ("chain_three", np.float64),
-    ("chain_two_free", np.float64), ("chain_two_free", np.float32), ("planar_2r", np.float32),
-    ("panda", np.float32))]
+FD_CASES = fast_first([pytest.param(k, d, id=f"{k}-{d.__name__}") for k, d in (
+    ("chain_branchy", np.float64), ("chain_two_free", np.float32), ("chain_floating", np.float64),
+    ("chain_three", np.float64), ("chain_two_free", np.float64), ("planar_2r", np.float32),
+    ("panda", np.float32))], 2)
 FD_PALLAS = {("chain_branchy", np.float64), ("chain_two_free", np.float32)}
 
 
@@ -108,9 +108,10 @@ def test_fused_forward_dynamics_matches_the_chain_kernels(kind, dtype):
 
 #: The Cholesky route of FD on a fixed arm (f32), a free root (f64) through the Pallas kernel
 #: (interpreted), and on a branchy tree through the XLA program.
-CHOLESKY_CASES = [pytest.param(k, d, impl, id=f"{k}-{d.__name__}-{impl}") for k, d, impl in (
+CHOLESKY_CASES = fast_first([pytest.param(k, d, impl, id=f"{k}-{d.__name__}-{impl}")
+                             for k, d, impl in (
     ("planar_2r", np.float32, "pallas"), ("free_pair", np.float64, "pallas"),
-    ("chain_branchy", np.float64, "xla"))]
+    ("chain_branchy", np.float64, "xla"))], 2)
 
 
 @pytest.mark.parametrize("kind, dtype, impl", CHOLESKY_CASES)
@@ -219,9 +220,9 @@ def test_forward_dynamics_derivatives_and_vmap(dtype=np.float64):
 
 #: The RNEA derivative kernel on the trees of every path (1-dof roots, branches, free roots:
 #: their own 6x6 block and the armature's velocity term; prismatic joints).
-DERIVATIVE_CASES = [pytest.param(k, d, id=f"{k}-{d.__name__}") for k, d in (
-    ("chain_branchy", np.float64), ("free_pair", np.float64), ("free_pair", np.float32),
-    ("planar_2r", np.float32))]
+DERIVATIVE_CASES = fast_first([pytest.param(k, d, id=f"{k}-{d.__name__}") for k, d in (
+    ("chain_branchy", np.float64), ("free_pair", np.float32), ("free_pair", np.float64),
+    ("planar_2r", np.float32))], 2)
 #: Where the Pallas kernel (interpreted) is checked; the XLA program elsewhere.
 DERIVATIVE_PALLAS = {("chain_branchy", np.float64), ("free_pair", np.float32)}
 
@@ -281,9 +282,10 @@ def test_fused_rules_on_a_free_root(dtype=np.float64):
 
 #: The regressor kernel on the trees of every path; the Pallas kernel (interpreted) on the
 #: small ones, the XLA program on chain_branchy (its interpreted kernel compiles in ~10 s).
-REGRESSOR_CASES = [pytest.param(k, d, impl, id=f"{k}-{d.__name__}-{impl}") for k, d, impl in (
+REGRESSOR_CASES = fast_first([pytest.param(k, d, impl, id=f"{k}-{d.__name__}-{impl}")
+                              for k, d, impl in (
     ("planar_2r", np.float32, "pallas"), ("free_pair", np.float64, "pallas"),
-    ("chain_branchy", np.float64, "xla"))]
+    ("chain_branchy", np.float64, "xla"))], 2)
 
 
 @pytest.mark.parametrize("kind, dtype, impl", REGRESSOR_CASES)

@@ -661,14 +661,14 @@ def _one_contact_partials(model, kin, contacts, k, lam, rate, bodies, tangents):
 def _kkt_solve(F, J, rows, delassus, r1, r2):
     """``(dx (nv, k), dlam (m, k))`` solving ``[[M, -Jc^T], [Jc, damping]] [dx; dlam] =
     -[r1; r2]`` on the active rows (inactive: ``dlam = 0``), with M's factor ``F`` and one
-    factor of the Delassus matrix."""
+    factor of the Delassus matrix: with ``Y = L^-T Jc^T`` and ``z = -L^-T r1``,
+    ``Jc M^-1 r1 = -Y^T z``, so ``dlam = D^-1 (-r2 - Y^T z)`` and ``dx = L^-1 (z + Y dlam)``:
+    one half solve and one finish for all columns."""
     m = J.shape[0]
     half = F.half(jnp.concatenate([J.T, -r1], axis=1))
-    Y = half[:, :m]
-    Minv_r1 = F.finish(half[:, m:])
-    dlam = _delassus_solve(delassus(Y.T @ Y),
-                            jnp.where(rows[:, None], -r2 - J @ Minv_r1, 0.0))
-    return Minv_r1 + F.finish(Y @ dlam), dlam
+    Y, z = half[:, :m], half[:, m:]
+    dlam = _delassus_solve(delassus(Y.T @ Y), jnp.where(rows[:, None], -r2 - Y.T @ z, 0.0))
+    return F.finish(z + Y @ dlam), dlam
 
 
 @jax.jit
