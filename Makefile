@@ -32,14 +32,14 @@ lint: $(STAMP_TEST)
 # (tests/conftest.py; docs/testing.md has the times, `python tests/suite_times.py` measures).
 PYTEST_WORKERS ?= 2
 
-# Everything (what CI runs; not needed to use the library): about 26 minutes on 2 cores from a
+# Everything (what CI runs; not needed to use the library): about 35 minutes on 2 cores from a
 # fresh clone (docs/testing.md has the times), about 16 once the compilation cache holds a run's
 # executables.
 test: $(STAMP_TEST) lint
 	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadgroup --durations=15
 
 # The developers' loop: every test file in both dtypes, each robot sweep on its sample robots,
-# no example-robot-data corpus, no tests marked slow: 8-10 minutes on 2 cores from a fresh clone,
+# no example-robot-data corpus, no tests marked slow: 18 minutes on 2 cores from a fresh clone,
 # about 4 minutes once the compilation cache holds a run's executables.
 test-fast: $(STAMP_TEST) lint
 	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadgroup --durations=15 \
