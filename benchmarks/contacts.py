@@ -13,6 +13,9 @@ Kernels (jaxdyn | Pinocchio, one call per state in a Python loop, as the ``crba`
 * ``impulse_dynamics`` | ``impulseDynamics``
 * ``d_impulse_dynamics`` (``impulse_dynamics_derivatives``) | ``impulseDynamics`` +
   ``computeImpulseDynamicsDerivatives``
+* ``frame_velocity_derivatives``, ``frame_acceleration_derivatives`` of the first contact's
+  frame, ``"local"`` | ``computeForwardKinematicsDerivatives`` +
+  ``getFrameVelocityDerivatives`` / ``getFrameAccelerationDerivatives`` (``LOCAL``)
 
 Contacts (``CONTACTS``): Solo12 on its four feet (3-D, world-aligned), Talos on both soles
 (6-D, local), the Panda's hand held (6-D, local); no Baumgarte gains; restitution 0. Before a
@@ -53,10 +56,13 @@ CONTACTS = {"solo12": (("FL_FOOT", "FR_FOOT", "HL_FOOT", "HR_FOOT"), 3, "local_w
             "talos": (("left_sole_link", "right_sole_link"), 6, "local"),
             "panda": (("panda_hand",), 6, "local")}
 KERNELS = ("constrained_forward_dynamics", "d_constrained_forward_dynamics",
-           "impulse_dynamics", "d_impulse_dynamics")
+           "impulse_dynamics", "d_impulse_dynamics", "frame_velocity_derivatives",
+           "frame_acceleration_derivatives")
 NAMES = {"constrained_forward_dynamics": "constrained FD",
          "d_constrained_forward_dynamics": "d constrained FD",
-         "impulse_dynamics": "impulse", "d_impulse_dynamics": "d impulse"}
+         "impulse_dynamics": "impulse", "d_impulse_dynamics": "d impulse",
+         "frame_velocity_derivatives": "frame velocity derivatives",
+         "frame_acceleration_derivatives": "frame acceleration derivatives"}
 
 
 def jaxdyn_kernel(model, cs, kernel: str):
@@ -68,6 +74,12 @@ def jaxdyn_kernel(model, cs, kernel: str):
             lambda q, qd, tau: C.constrained_forward_dynamics_derivatives(model, q, qd, tau, cs),
         "impulse_dynamics": lambda q, qd, tau: C.impulse_dynamics(model, q, qd, cs),
         "d_impulse_dynamics": lambda q, qd, tau: C.impulse_dynamics_derivatives(model, q, qd, cs),
+        # the first contact's frame, "local"; tau stands in for qdd
+        "frame_velocity_derivatives": lambda q, qd, tau: jaxdyn.frame_velocity_derivatives(
+            model, q, qd, cs.targets[0], reference="local"),
+        "frame_acceleration_derivatives":
+            lambda q, qd, tau: jaxdyn.frame_acceleration_derivatives(
+                model, q, qd, tau, cs.targets[0], reference="local"),
     }[kernel]
 
 
@@ -102,6 +114,7 @@ class PinocchioContacts:
         for cm in self.cms:
             self.cds.append(cm.createData())
         self.data = self.model.createData()
+        self.frame = self.model.getFrameId(cs.targets[0])
         pin.initConstraintDynamics(self.model, self.data, self.cms, self.cds)
         self.settings = pin.ProximalSettings(1e-12, 0.0, 1)
 
@@ -110,6 +123,12 @@ class PinocchioContacts:
         Pinocchio's order)."""
         pin, m, d, cms, cds, s = (self.pin, self.model, self.data, self.cms, self.cds,
                                   self.settings)
+        if kernel.startswith("frame_"):
+            pin.computeForwardKinematicsDerivatives(m, d, self.q[k], self.v[k], self.tau[k])
+            local = pin.ReferenceFrame.LOCAL
+            if kernel == "frame_velocity_derivatives":
+                return pin.getFrameVelocityDerivatives(m, d, self.frame, local)
+            return pin.getFrameAccelerationDerivatives(m, d, self.frame, local)
         if kernel in ("constrained_forward_dynamics", "d_constrained_forward_dynamics"):
             out = pin.constraintDynamics(m, d, self.q[k], self.v[k], self.tau[k], cms, cds, s)
             if kernel.startswith("d_"):
