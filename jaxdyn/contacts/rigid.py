@@ -331,7 +331,8 @@ def _rates(contacts, k, X1, V1, A1, X2, V2, A2):
     V1, A1 = spatial.motion_to_child(X1, V1), spatial.motion_to_child(X1, A1)
     V2, A2 = spatial.motion_to_child(X2, V2), spatial.motion_to_child(X2, A2)
     (R1, p1), (R2, p2) = X1, X2
-    R_rel, p_rel = spatial.transpose(R1) @ R2, spatial.matvec(spatial.transpose(R1), p2 - p1)
+    R1t = spatial.transpose(R1)
+    R_rel, p_rel = spatial.matmul(R1t, R2), spatial.matvec(R1t, p2 - p1)
     if d == 3:
         rotate = lambda x: spatial.matvec(R_rel, x)
         classical = lambda V, A: A[3:] + spatial.cross(V[:3], V[3:])
