@@ -104,7 +104,8 @@ def forward_in_world(model: Model, world: World, q, qd, tau, dt, f_ext=None,
     opts = world.options
     sol = solve(rows, M_u, a0_u, tolerance=opts.tolerance, ls_tolerance=opts.ls_tolerance,
                 meaninertia=world.meaninertia, iterations=opts.iterations,
-                ls_iterations=opts.ls_iterations, qacc_start=qacc_warmstart)
+                ls_iterations=opts.ls_iterations, qacc_start=qacc_warmstart,
+                implicit=opts.implicit_gradient)
     qdd = body_acceleration(model, q, qd, sol.qacc)
     qfrc = W.T @ (rows.J.T @ sol.force) if rows.count else jnp.zeros(model.nv, dtype)
     return WorldForward(qdd, sol.qacc, contact, rows, sol.force, qfrc, sol.iterations,

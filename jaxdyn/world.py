@@ -47,7 +47,10 @@ class Options:
     per condim, the deepest: fewer rows, the same result while no more are touching), and the
     switches ``contact``, ``limit``,
     ``frictionloss``, ``equality`` (MuJoCo's ``mjDSBL_*`` flags, inverted) and ``refsafe``
-    (``solref[0] >= 2 dt``). Data: ``timestep`` (the default step), ``impratio``,
+    (``solref[0] >= 2 dt``); ``implicit_gradient``: derivatives of the constraint solve from
+    its optimality condition at the solution (True: ``jax.grad`` and ``jax.jvp``, one linear
+    solve, whatever the iteration count) or through its iterations (False: ``jax.jvp`` only;
+    ``jaxdyn.contacts.solver.solve``). Data: ``timestep`` (the default step), ``impratio``,
     ``tolerance`` and ``ls_tolerance``.
     """
 
@@ -62,6 +65,7 @@ class Options:
     frictionloss: bool = _static(default=True)
     equality: bool = _static(default=True)
     refsafe: bool = _static(default=True)
+    implicit_gradient: bool = _static(default=True)
     timestep: jax.Array = 0.002
     impratio: jax.Array = 1.0
     tolerance: jax.Array = 1e-8
@@ -84,8 +88,8 @@ class Options:
 jax.tree_util.register_dataclass(
     Options, data_fields=["timestep", "impratio", "tolerance", "ls_tolerance"],
     meta_fields=["cone", "iterations", "ls_iterations", "solmix", "fricmix", "max_contacts",
-                 "contact",
-                 "limit", "frictionloss", "equality", "refsafe"])
+                 "contact", "limit", "frictionloss", "equality", "refsafe",
+                 "implicit_gradient"])
 
 
 @dataclass(frozen=True)

@@ -19,10 +19,20 @@ It stops when the scaled improvement, gradient or Newton decrement ``1/2 grad^T 
 ``iterations`` steps, or when a step no longer lowers the cost (with ``tolerance = 0``: at
 convergence to rounding); under ``jax.vmap`` every state runs until the last one has
 converged (``lax.while_loop``), each keeping its own result.
+
+Derivatives are implicit (``implicit_tangents``): at the solution ``a*`` the cost's gradient
+``M (a* - a_smooth) - J^T force(J a* - aref)`` is zero, so for tangents of the problem's data
+(``M``, ``a_smooth``, the rows' ``J``, ``aref``, ``D``, ``R``, friction) ``H da* = -d(grad)``
+with ``H`` the Hessian at ``a*``. The cost is smooth wherever every row stays in its zone,
+and there this is the exact derivative; ``jax.grad`` and ``jax.jvp`` cost one Hessian factor
+and one solve more than the solve, and store nothing of the iterations. At a zone boundary
+(a contact exactly touching, a cone exactly at its edge) it is the derivative of the zone
+the solver's rounding picked: finite, one-sided.
 """
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -40,6 +50,13 @@ from .constraint import (
 )
 
 MINVAL = 1e-15
+
+
+def _norm(x):
+    """``|x|`` over the last axis, with a finite derivative (zero) at ``x = 0``."""
+    sq = jnp.sum(x * x, axis=-1)
+    pos = sq > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
 
 
 class Solution(NamedTuple):
@@ -95,7 +112,7 @@ def constraint_state(c: Constraints, jar, hessian: bool = True):
         s = jnp.concatenate([mu[:, None], fr], axis=1)  # (n, d): the cone's scaling
         U = jr * s
         N = U[:, 0]
-        T = jnp.sqrt(jnp.sum(U[:, 1:] ** 2, axis=1))
+        T = _norm(U[:, 1:])
         top = (N >= mu * T) | ((T <= 0) & (N >= 0))
         bottom = ((mu * N + T) <= 0) | ((T <= 0) & (N < 0))
         middle = ~top & ~bottom
@@ -166,7 +183,8 @@ def _line_derivatives(c: Constraints, jar, Jv, alpha, gauss1, gauss2):
         UV = jnp.sum(U[:, 1:] * V[:, 1:], 1)
         VV = jnp.sum(V[:, 1:] ** 2, 1)
         Tsq = UU + alpha * (2 * UV + alpha * VV)
-        T = jnp.sqrt(jnp.maximum(Tsq, 0.0))
+        Tpos = Tsq > 0
+        T = jnp.where(Tpos, jnp.sqrt(jnp.where(Tpos, Tsq, 1.0)), 0.0)
         Ts = jnp.where(T > 0, T, 1.0)
         top = (Tsq > 0) & (N >= mu * T) | (Tsq <= 0) & (N >= 0)
         bottom = (Tsq > 0) & (mu * N + T <= 0) | (Tsq <= 0) & (N < 0)
@@ -219,21 +237,38 @@ def _line_search(c, jar, Jv, gauss1, gauss2, gtol, iterations):
 
 
 def solve(c: Constraints, M, qacc_smooth, *, tolerance, ls_tolerance, meaninertia,
-          iterations: int = 100, ls_iterations: int = 50, qacc_start=None) -> Solution:
+          iterations: int = 100, ls_iterations: int = 50, qacc_start=None,
+          implicit: bool = True) -> Solution:
     """MuJoCo's Newton solve (module notes) of the rows ``c`` for the inertia ``M`` (nv, nv)
     and unconstrained accelerations ``qacc_smooth`` (nv,), both in MuJoCo's velocity
     coordinates, from ``qacc_smooth`` or, where given and of lower cost, ``qacc_start`` (MuJoCo's
-    ``qacc_warmstart``: the previous step's solution)."""
+    ``qacc_warmstart``: the previous step's solution).
+
+    Derivatives (``implicit=True``, static): ``jax.jvp`` and ``jax.grad`` use the optimality
+    condition at the solution, ``grad cost(a*) = 0``, not the iterations
+    (``implicit_tangents``): one extra Hessian factor, whatever the iteration count, and no
+    ``while_loop`` to differentiate. ``implicit=False`` differentiates the iterations
+    themselves (forward mode only; the tests' reference)."""
     dtype = M.dtype
-    nv = M.shape[0]
-    a_s = qacc_smooth
-    a0 = a_s
     if c.count == 0:
         zero = jnp.zeros((), dtype)
-        return Solution(a_s, jnp.zeros((0,), dtype), jnp.zeros((), jnp.int32), zero, zero)
-    scale = 1 / (jnp.asarray(meaninertia, dtype) * max(1, nv))
-    tol = jnp.asarray(tolerance, dtype)
-    ls_tol = jnp.asarray(ls_tolerance, dtype)
+        return Solution(qacc_smooth, jnp.zeros((0,), dtype), jnp.zeros((), jnp.int32), zero,
+                        zero)
+    warm = qacc_start is not None
+    start = qacc_start.astype(dtype) if warm else qacc_smooth
+    args = (c, M, qacc_smooth, jnp.asarray(tolerance, dtype), jnp.asarray(ls_tolerance, dtype),
+            jnp.asarray(meaninertia, dtype), start)
+    if implicit:
+        return _implicit_newton(iterations, ls_iterations, warm, *args)
+    return _newton(iterations, ls_iterations, warm, *args)
+
+
+def _newton(iterations, ls_iterations, warm, c, M, a_s, tol, ls_tol, meaninertia,
+            qacc_start) -> Solution:
+    """The Newton iterations of ``solve`` (its arguments, all given)."""
+    nv = M.shape[0]
+    a0 = a_s
+    scale = 1 / (meaninertia * max(1, nv))
 
     def evaluate(a):
         jar = c.J @ a - c.aref
@@ -273,10 +308,10 @@ def solve(c: Constraints, M, qacc_smooth, *, tolerance, ls_tolerance, meaninerti
                 | ~lower)
         return k + jnp.where(converged | ~lower, 0, 1), a_new, new, gradient, done
 
-    if qacc_start is None:
+    if not warm:
         first = evaluate(a0)
     else:  # the warm start where it is the better start (mj_fwdConstraint); one program
-        both = jax.vmap(evaluate)(jnp.stack([a0, qacc_start.astype(dtype)]))
+        both = jax.vmap(evaluate)(jnp.stack([a0, qacc_start]))
         better = both[-1][1] < both[-1][0]
         first = jax.tree_util.tree_map(lambda x: jnp.where(better, x[1], x[0]), both)
         a0 = jnp.where(better, qacc_start, a0)
@@ -284,3 +319,50 @@ def solve(c: Constraints, M, qacc_smooth, *, tolerance, ls_tolerance, meaninerti
     start = (jnp.zeros((), jnp.int32), a0, first, gradient, gradient < tol)
     k, a, (_, force, _, _, _, cost), gradient, _ = jax.lax.while_loop(cond, body, start)
     return Solution(a, force, k, gradient, cost)
+
+
+def optimality_residual(c: Constraints, M, qacc_smooth, qacc):
+    """``grad cost(qacc) = M (qacc - qacc_smooth) - J^T force(J qacc - aref)`` (nv,): zero at
+    the solve's solution, and smooth in the rows' data and ``qacc`` wherever every row stays
+    in its zone (quadratic, linear or zero; an elliptic cone's top, middle or bottom)."""
+    force = constraint_state(c, c.J @ qacc - c.aref, hessian=False)[0]
+    return M @ (qacc - qacc_smooth) - c.J.T @ force
+
+
+def implicit_tangents(c: Constraints, M, qacc_smooth, qacc, dc, dM, da_s):
+    """The tangents ``(dqacc, dforce, dcost)`` of the solution ``qacc`` (nv,) for the tangents
+    ``dc`` (a ``Constraints`` of tangents), ``dM`` (nv, nv), ``da_s`` (nv,) of the problem's
+    data, by the implicit function theorem on ``optimality_residual = 0``:
+    ``H dqacc = -d(residual)/d(data) . d(data)``, ``H = M + J^T (-dforce/djar) J`` the
+    Hessian at the solution (the Newton method's own, cones' blocks included)."""
+    jar = c.J @ qacc - c.aref
+    _, _, quad, cones = constraint_state(c, jar)
+    H = _hessian(c, M, quad, cones)
+    _, dr = jax.jvp(lambda c_, M_, a_: optimality_residual(c_, M_, a_, qacc),
+                    (c, M, qacc_smooth), (dc, dM, da_s))
+    dqacc = -linalg.spd_solve(H, dr)
+
+    def force_cost(c_, M_, a_s_, a_):
+        force, s, _, _ = constraint_state(c_, c_.J @ a_ - c_.aref, hessian=False)
+        return force, 0.5 * jnp.dot(a_ - a_s_, M_ @ (a_ - a_s_)) + s
+
+    _, (dforce, dcost) = jax.jvp(force_cost, (c, M, qacc_smooth, qacc),
+                                 (dc, dM, da_s, dqacc))
+    return dqacc, dforce, dcost
+
+
+@partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2))
+def _implicit_newton(iterations, ls_iterations, warm, c, M, a_s, tol, ls_tol, meaninertia,
+                     qacc_start) -> Solution:
+    return _newton(iterations, ls_iterations, warm, c, M, a_s, tol, ls_tol, meaninertia,
+                   qacc_start)
+
+
+@_implicit_newton.defjvp
+def _implicit_newton_jvp(iterations, ls_iterations, warm, primals, tangents):
+    c, M, a_s = primals[:3]
+    dc, dM, da_s = tangents[:3]
+    sol = _newton(iterations, ls_iterations, warm, *primals)
+    dqacc, dforce, dcost = implicit_tangents(c, M, a_s, sol.qacc, dc, dM, da_s)
+    zero_int = np.zeros(np.shape(sol.iterations), jax.dtypes.float0)
+    return sol, Solution(dqacc, dforce, zero_int, jnp.zeros_like(sol.gradient), dcost)
