@@ -116,7 +116,8 @@ def test_learn_dynamics(tmp_path):
     np.testing.assert_allclose(r["viscous"], _load("learn_dynamics").VISCOUS, rtol=0.25)
 
 
-@pytest.mark.parametrize("name", ["seed_2r", "sysid", "trajopt", "legged", "learn_dynamics"])
+@pytest.mark.parametrize("name", ["seed_2r", "sysid", "trajopt", "legged", "learn_dynamics",
+                                  "apg_quadruped", "contact_trajopt"])
 def test_output_folders(name):
     """Quick runs write to out/examples/ (ignored by git), not over the committed figures in
     examples/figures/, which full runs write; --out wins in either mode."""
@@ -180,3 +181,60 @@ def test_quadruped(tmp_path):
     assert r["walking_fraction"] == 1.0
     assert np.all(r["distance"] > 0.05)
     assert all(0.2 < duty < 0.9 for duty in r["trot_duty"].values()), r["trot_duty"]
+
+
+def test_apg_quadruped(tmp_path):
+    """Quick mode (an MLP policy for Go1 choosing the PD targets, 30 Adam steps on windows of
+    8 robots x 50 steps through MuJoCo's contact dynamics): every gradient finite, the
+    training loss and the held-out episodes' cost at least halved, and the held-out robots,
+    which the untrained policy leaves at the standing height (26.5 cm, commands 20-32 cm),
+    held within 1 cm of their commanded heights."""
+    pytest.importorskip("matplotlib")
+    apg = _load("apg_quadruped")
+    r, paths = apg.main(["--quick", "--out", str(tmp_path)])
+    assert len(paths) == 2
+    for path in paths:
+        assert os.path.getsize(path) > 1000, path
+    assert r["iterations"] == 30 and r["batch"] == 8
+    assert r["all_finite"] and r["finite_count"] == r["iterations"]
+    assert np.all(np.isfinite(r["grad_norm"])) and np.all(r["grad_norm"] > 0.0)
+    assert r["loss_last"] < 0.5 * r["loss_first"]
+    assert r["eval_cost_after"] < 0.5 * r["eval_cost_before"]
+    assert r["height_error_before"] > 0.02  # the standing pose ignores the command
+    assert r["height_error_after"] < 0.01
+    assert r["height_error_after"] < 0.3 * r["height_error_before"]
+
+
+def test_contact_trajopt(tmp_path):
+    """Quick mode (the planar hopper, 8 initial torque sequences optimised at once by Adam
+    through rollout(world=...)): every gradient finite; the best loss a fifth of its start;
+    the hopper starts on the floor carrying its weight, leaves it, and ends on the box's top
+    (the torso within 2 cm of the goal, the foot on the top's surface, carrying over half the
+    weight; neither the floor nor the box's side touched), a contact its initial guess never
+    made; the 1 ms replay of the same
+    torques ends up on the box too. (It lands late in the horizon: the test does not ask it to
+    be at rest.)"""
+    pytest.importorskip("matplotlib")
+    trajopt = _load("contact_trajopt")
+    r, paths = trajopt.main(["--quick", "--out", str(tmp_path)])
+    assert len(paths) == 3
+    for path in paths:
+        assert os.path.getsize(path) > 1000, path
+    assert r["candidates"] == 8 and r["iterations"] == 250
+    assert r["all_finite"]
+    assert r["loss_last"] < 0.2 * r["loss_first"]
+    weight = r["weight"]
+    assert abs(r["floor_force_start"] / weight - 1.0) < 0.2  # standing on the floor
+    assert r["box_force_initial_max"] == 0.0  # the initial guess never touches the box
+    assert r["liftoff"] < trajopt.HORIZON - 0.1  # contact broken ...
+    late = int(round(0.1 / trajopt.DT))  # the last 0.1 s: off the floor and the box's side
+    assert r["f_floor"][-late:].max() < 0.01 * weight and r["f_side"][-late:].max() == 0.0
+    assert len(r["top_phases"]) >= 1  # ... and made, on the box's top
+    assert r["top_force_last"] > 0.5 * weight
+    x0, x1, height = trajopt.BOX
+    assert r["position_error"] < 0.02
+    assert r["z_final"] - r["z_start"] > 0.08  # up by the box's height (10 cm)
+    assert x0 < r["foot_final"][0] < x1
+    assert abs(r["foot_final"][1] - trajopt.RADIUS - height) < 0.005
+    assert r["foot_apex"] > height  # the foot rose above the box's top
+    assert abs(r["z_final_fine"] - r["z_goal"]) < 0.02  # dt / 5: still up on the box

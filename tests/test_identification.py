@@ -150,3 +150,26 @@ def test_consistency_report_names_the_failure():
     assert not r.pseudo_inertia_positive_definite
     with pytest.raises(ValueError, match=r"shape \(10,\)"):
         jaxdyn.is_physically_consistent(np.zeros(9))
+
+
+@pytest.mark.slow
+def test_contact_parameters_from_a_logged_trajectory(tmp_path):
+    """examples/identify_contact.py --quick: a box's friction coefficient, mass and contact
+    time constant from its noisy logged motion (0.2 mm), by Levenberg-Marquardt through two
+    rollouts with contact: friction and mass to 1 %, the time constant to 3 %, the residuals
+    at the noise level."""
+    import importlib.util
+    import os
+
+    pytest.importorskip("matplotlib")
+    path = os.path.join(os.path.dirname(__file__), "..", "examples", "identify_contact.py")
+    spec = importlib.util.spec_from_file_location("identify_contact", path)
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    r, paths = example.main(["--quick", "--out", str(tmp_path)])
+    assert abs(r["relative_errors"]["friction"]) < 0.01
+    assert abs(r["relative_errors"]["mass"]) < 0.01
+    assert abs(r["relative_errors"]["timeconst"]) < 0.03
+    assert r["residual_rms"] < 1.1 * r["noise"]
+    assert r["costs"][-1] < 1e-3 * r["costs"][0]
+    assert os.path.getsize(paths[0]) > 1000
