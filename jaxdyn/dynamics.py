@@ -254,7 +254,9 @@ def mass_matrix_general(model: Model, q):
 @compute.scoped
 def forward_dynamics(model: Model, q, qd, tau, f_ext=None):
     """Joint accelerations ``qdd = M^-1 (tau + J^T f_ext - h)`` by the articulated-body
-    algorithm (ABA), O(nbodies).
+    algorithm (ABA), O(nbodies), or by ``forward_dynamics_cholesky`` where the model's
+    compute options choose it (``jaxdyn.compute``: ``forward``; by default on AVX2-only CPUs
+    for small trees in float64).
 
     Args:
         q: (nq,) configuration. qd: (nv,) velocity. tau: (nv,) joint forces.
@@ -264,6 +266,8 @@ def forward_dynamics(model: Model, q, qd, tau, f_ext=None):
     """
     q, qd, tau = check_state(model, q=q, qd=qd, tau=tau)
     f_ext = check_external_forces(model, f_ext)
+    if compute.forward_route(model.nv, kernels.supports(model), q.dtype) == "cholesky":
+        return _cholesky_forward_dynamics(model, q, qd, tau, f_ext)
     path = compute.kernel_path()
     if path != "chain" and kernels.supports(model):
         return kernels.fused.forward_dynamics_one(
@@ -378,16 +382,27 @@ def _inverse_spd(D):
 
 
 @jax.jit
+@cores.spread_batch
 @compute.scoped
 def forward_dynamics_cholesky(model: Model, q, qd, tau, f_ext=None):
-    """``qdd`` (nv,) by forming ``M`` (CRBA) and ``h`` (RNEA) and a Cholesky solve, O(n^3).
+    """``qdd`` (nv,) by forming ``M`` (CRBA) and ``h`` (RNEA) and solving with M's sparse
+    factorisation ``M = L^T L`` (Featherstone's LTL, RBDA 6.5; Pinocchio's ``crba`` +
+    ``cholesky::decompose`` / ``solve``): O(n d^2) for a tree of depth d, no fill-in.
 
-    Same contract as ``forward_dynamics``; often faster for small robots on accelerators.
+    Same contract as ``forward_dynamics``. On CPUs whose XLA code has no AVX-512 it runs
+    1.1-2.1x faster than the ABA (Panda, Solo12, Talos; docs/performance.md), but in float32
+    its errors are 10-100x the ABA's (M's condition number enters; the ABA never forms M).
     """
     q, qd, tau = check_state(model, q=q, qd=qd, tau=tau)
+    return _cholesky_forward_dynamics(model, q, qd, tau, f_ext)
+
+
+def _cholesky_forward_dynamics(model: Model, q, qd, tau, f_ext):
+    """``forward_dynamics_cholesky`` of a checked state (the Cholesky route of
+    ``forward_dynamics``)."""
     M = mass_matrix(model, q)
     h = bias_forces(model, q, qd, f_ext)
-    return linalg.spd_solve(M, tau - h)
+    return linalg.TreeFactor(M, tree.dof_parents(model)).solve(tau - h)
 
 
 # Featherstone's algorithm names, as documented aliases.

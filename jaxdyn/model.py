@@ -126,8 +126,9 @@ class Model:
     gravity: jax.Array
     frame_rotation: jax.Array
     frame_translation: jax.Array
-    #: ``(products, strategy, kernels)``: how the kernels are written (``jaxdyn.compute``).
-    compute: tuple[str, str, str] = _static(default=("auto", "auto", "auto"))
+    #: ``(products, strategy, kernels, forward)``: how the kernels are written
+    #: (``jaxdyn.compute``).
+    compute: tuple[str, ...] = _static(default=("auto", "auto", "auto", "auto"))
 
     # ---- topology (derived from static fields; cheap, hashable) -----------------------------
 
@@ -242,15 +243,17 @@ class Model:
             raise ModelError(f"Model.{name} holds a {what}{where}: {a[tuple(index)]}")
 
     def with_compute(self, products: str | None = None, strategy: str | None = None,
-                     kernels: str | None = None) -> Model:
+                     kernels: str | None = None, forward: str | None = None) -> Model:
         """A copy with other compute options (``jaxdyn.compute``): ``products`` ``"auto"``,
         ``"columns"`` or ``"dot"``; ``strategy`` ``"auto"``, ``"scan"``, ``"levels"`` or
-        ``"unrolled"``; ``kernels`` ``"auto"``, ``"chain"``, ``"fused"`` or ``"fused-xla"``.
-        Same numbers (to rounding); another compiled program."""
+        ``"unrolled"``; ``kernels`` ``"auto"``, ``"chain"``, ``"fused"`` or ``"fused-xla"``;
+        ``forward`` ``"auto"``, ``"aba"`` or ``"cholesky"``. Same numbers (to rounding);
+        another compiled program."""
         from .compute import DEFAULT, check
 
         old = tuple(self.compute) + DEFAULT[len(self.compute):]
-        new = check(products or old[0], strategy or old[1], kernels or old[2])
+        new = check(products or old[0], strategy or old[1], kernels or old[2],
+                    forward or old[3])
         return dataclasses.replace(self, compute=new)
 
     def astype(self, dtype) -> Model:

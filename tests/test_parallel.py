@@ -113,6 +113,9 @@ def test_use_cpu_cores_spreads_batches():
             rel = 1e-14 if "float32" not in name else 3e-7
             if name.startswith("constrained"):  # LAPACK's solves against the plain ones,
                 rel = 1e-12                     # in near-singular states (lam ~ 1e5 N)
+            if name in ("forward_dynamics_derivatives/float64", "grad_forward_dynamics/float64"):
+                rel = 1e-13  # the Cholesky route (forward="auto" on AVX2 CPUs): 1.1e-14 and
+                #              2.8e-14 of the largest entry measured (2-core AMD EPYC)
             scale = np.max(np.abs(one[name]))
             np.testing.assert_allclose(two[name], one[name], rtol=0, atol=rel * scale,
                                        err_msg=name)
