@@ -178,14 +178,31 @@ def _first(x):
                                   else a[0], x, is_leaf=_is_stacked))
 
 
+def _read_once(tree, one):
+    """The floating-point arrays of ``tree`` divided by ``one``, a runtime 1 (exact): each
+    becomes its own array, computed once, before the step's arithmetic reads it.
+
+    A step's inputs are slices of (steps, leaves, batch...) arrays at the loop index. Left
+    as they are, XLA's CPU backend fuses the dynamic slice and the leaf's strided slice into
+    every fusion that reads them, and such fusions run 2-3x slower on AVX2 machines: the
+    chain ABA's leaves-to-root scan took 2.3x the time of the same code unrolled (Panda,
+    Talos; docs/notes/cpu-speed.md). A division counts as expensive in XLA's fusion
+    heuristics, so it is computed once (``soa.computed_once``)."""
+    return tree_map(lambda a: a / one.astype(a.dtype)
+                    if jnp.issubdtype(a.dtype, jnp.floating) else a, tree)
+
+
 def _scan(body, init, xs, reverse=False):
     """``lax.scan`` whose groups of per-step outputs (a tuple of pytrees of scalars) leave as
     one ``Stacked`` each: separate arrays would each be their own fusion in XLA's while body.
-    Steps see the ``Stacked`` parts of ``xs`` unstacked."""
+    Steps see the ``Stacked`` parts of ``xs`` unstacked, each leaf read once
+    (``_read_once``)."""
     treedefs = []
+    length = jax.tree_util.tree_leaves(xs)[0].shape[0]
 
     def packed(state, x):
-        state, ys = body(state, _unstack_step(x))
+        x, step_index = x
+        state, ys = body(state, _read_once(_unstack_step(x), step_index * 0.0 + 1.0))
         groups = []
         for y in ys:
             leaves, td = jax.tree_util.tree_flatten(y)
@@ -193,7 +210,8 @@ def _scan(body, init, xs, reverse=False):
             groups.append(jnp.stack(leaves) if leaves else None)
         return state, tuple(groups)
 
-    state, ys = lax.scan(packed, init, xs, reverse=reverse)
+    state, ys = lax.scan(packed, init, (xs, jnp.arange(length, dtype=jnp.float32)),
+                         reverse=reverse)
     tds = treedefs[-len(ys):]
     return state, tuple(None if y is None else Stacked(y, td) for y, td in zip(ys, tds))
 

@@ -22,16 +22,12 @@ measurements):
   They become the GPUs' default once measured there (``BACKEND_KERNELS``).
 
 * ``forward``: how ``forward_dynamics`` solves ``M qdd = tau - h``: ``"aba"`` (the
-  articulated-body algorithm, O(n)) or ``"cholesky"`` (``forward_dynamics_cholesky``: M and h
-  by the CRBA and RNEA, then M's sparse ``L^T L`` factor). ``"auto"`` takes the Cholesky
-  route in float64 on a CPU whose XLA code has no AVX-512 (``cpu_has_avx512``), for models
-  that the chain kernels take (with ``kernels`` resolving to ``"chain"``) with at most
-  ``CHOLESKY_MAX_NV`` dofs: there the chain ABA's leaves-to-root scan runs 2-3x slower than
-  on AVX-512 machines and the Cholesky route is 1.7-2.1x faster than it (Panda, Solo12;
-  docs/performance.md), while on AVX-512 machines the ABA is faster. Not in float32: forming
-  M loses digits the ABA keeps (errors 10-100x the ABA's, up to 5e-5 of the largest
-  acceleration for the Panda); nor for larger trees (Talos: 1.1x, and the factor's unrolled
-  code compiles in 15 s).
+  articulated-body algorithm, O(n); what ``"auto"`` takes) or ``"cholesky"``
+  (``forward_dynamics_cholesky``: M and h by the CRBA and RNEA, then M's sparse ``L^T L``
+  factor). On the 2-core AMD EPYC (AVX2) the chain ABA is as fast as the Cholesky route or
+  faster (Panda, Solo12, Talos, docs/performance.md), compiles faster, and in float32 keeps
+  digits that forming M loses (the route's errors are 10-100x the ABA's, up to 5e-5 of the
+  largest acceleration for the Panda).
 
 They are a model's static field ``Model.compute = (products, strategy, kernels, forward)``, so
 a model with other options is another jit cache entry (a change recompiles; nothing global is
@@ -71,8 +67,6 @@ BACKEND_STRATEGY = types.MappingProxyType({"cpu": "scan", "gpu": "levels", "cuda
 BACKEND_KERNELS = types.MappingProxyType({"cpu": "chain", "gpu": "chain", "cuda": "chain",
                                           "rocm": "chain"})
 FORWARD_CHOICES = ("auto", "aba", "cholesky")
-#: The most dofs for which ``forward="auto"`` takes the Cholesky route (module notes).
-CHOLESKY_MAX_NV = 24
 DEFAULT = ("auto", "auto", "auto", "auto")
 
 #: ``JAXDYN_PRODUCTS`` at import (``"auto"``: the backend's).
@@ -120,33 +114,11 @@ def kernel_path() -> str:
     return BACKEND_KERNELS.get(jax.default_backend(), "chain") if choice == "auto" else choice
 
 
-def forward_route(nv: int, chain_kernels: bool, dtype) -> str:
+def forward_route() -> str:
     """``"aba"`` or ``"cholesky"``: how ``forward_dynamics`` solves, for the kernel being
-    traced, of a model with ``nv`` dofs that the chain kernels take or not, in ``dtype``
-    (module notes)."""
+    traced (module notes)."""
     choice = _IN_FORCE.get()[3]
-    if choice != "auto":
-        return choice
-    small = (chain_kernels and nv <= CHOLESKY_MAX_NV and kernel_path() == "chain"
-             and jax.numpy.dtype(dtype) == jax.numpy.float64)
-    cpu = jax.default_backend() == "cpu"
-    return "cholesky" if small and cpu and not cpu_has_avx512() else "aba"
-
-
-@functools.cache
-def cpu_has_avx512() -> bool:
-    """Whether XLA's CPU code may use AVX-512: the host has ``avx512f`` (``/proc/cpuinfo``)
-    and ``XLA_FLAGS`` holds no ``--xla_cpu_max_isa`` below it. False where that cannot be
-    read (not Linux)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            flags = next((line.split(":", 1)[1].split() for line in f
-                          if line.startswith("flags")), [])
-    except OSError:
-        return False
-    max_isa = [a.split("=", 1)[1].upper() for a in os.environ.get("XLA_FLAGS", "").split()
-               if a.startswith("--xla_cpu_max_isa=")]
-    return "avx512f" in flags and not (max_isa and not max_isa[-1].startswith("AVX512"))
+    return "aba" if choice == "auto" else choice
 
 
 def pallas_interpret() -> bool:

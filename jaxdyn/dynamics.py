@@ -255,8 +255,7 @@ def mass_matrix_general(model: Model, q):
 def forward_dynamics(model: Model, q, qd, tau, f_ext=None):
     """Joint accelerations ``qdd = M^-1 (tau + J^T f_ext - h)`` by the articulated-body
     algorithm (ABA), O(nbodies), or by ``forward_dynamics_cholesky`` where the model's
-    compute options choose it (``jaxdyn.compute``: ``forward``; by default on AVX2-only CPUs
-    for small trees in float64).
+    compute options choose it (``jaxdyn.compute``: ``forward="cholesky"``).
 
     Args:
         q: (nq,) configuration. qd: (nv,) velocity. tau: (nv,) joint forces.
@@ -266,7 +265,7 @@ def forward_dynamics(model: Model, q, qd, tau, f_ext=None):
     """
     q, qd, tau = check_state(model, q=q, qd=qd, tau=tau)
     f_ext = check_external_forces(model, f_ext)
-    if compute.forward_route(model.nv, kernels.supports(model), q.dtype) == "cholesky":
+    if compute.forward_route() == "cholesky":
         return _cholesky_forward_dynamics(model, q, qd, tau, f_ext)
     path = compute.kernel_path()
     if path != "chain" and kernels.supports(model):
@@ -389,9 +388,9 @@ def forward_dynamics_cholesky(model: Model, q, qd, tau, f_ext=None):
     factorisation ``M = L^T L`` (Featherstone's LTL, RBDA 6.5; Pinocchio's ``crba`` +
     ``cholesky::decompose`` / ``solve``): O(n d^2) for a tree of depth d, no fill-in.
 
-    Same contract as ``forward_dynamics``. On CPUs whose XLA code has no AVX-512 it runs
-    1.1-2.1x faster than the ABA (Panda, Solo12, Talos; docs/performance.md), but in float32
-    its errors are 10-100x the ABA's (M's condition number enters; the ABA never forms M).
+    Same contract as ``forward_dynamics``. On the CPU it runs about as fast as the ABA for
+    the Panda and slower for larger trees (docs/performance.md), and in float32 its errors
+    are 10-100x the ABA's (M's condition number enters; the ABA never forms M).
     """
     q, qd, tau = check_state(model, q=q, qd=qd, tau=tau)
     return _cholesky_forward_dynamics(model, q, qd, tau, f_ext)

@@ -12,7 +12,6 @@ import jaxdyn
 
 
 def _everything(model, q, qd, qdd, f_ext):
-    aba = model.with_compute(forward="aba")  # "auto" may take the Cholesky route (float64)
     tau = jaxdyn.inverse_dynamics(model, q, qd, qdd)
     tau_ext = jaxdyn.inverse_dynamics(model, q, qd, qdd, f_ext)
     M = jaxdyn.mass_matrix(model, q)
@@ -24,9 +23,9 @@ def _everything(model, q, qd, qdd, f_ext):
         "h_ext": jaxdyn.bias_forces(model, q, qd, f_ext),
         "c": jaxdyn.coriolis_forces(model, q, qd),
         "g": jaxdyn.gravity_forces(model, q),
-        "fd_aba": jaxdyn.forward_dynamics(aba, q, qd, tau),
+        "fd_aba": jaxdyn.forward_dynamics(model, q, qd, tau),
         "fd_chol": jaxdyn.forward_dynamics_cholesky(model, q, qd, tau),
-        "fd_aba_ext": jaxdyn.forward_dynamics(aba, q, qd, tau_ext, f_ext),
+        "fd_aba_ext": jaxdyn.forward_dynamics(model, q, qd, tau_ext, f_ext),
         "fd_chol_ext": jaxdyn.forward_dynamics_cholesky(model, q, qd, tau_ext, f_ext),
         # Columns of M from RNEA with zero velocity and gravity: ID(e_j) - ID(0).
         "M_from_rnea": jax.vmap(lambda e: jaxdyn.inverse_dynamics(model, q, zero, e))(
@@ -166,14 +165,11 @@ def test_tree_strategies_agree():
             np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12, err_msg=strategy)
 
 
-def test_forward_dynamics_routes(monkeypatch):
+def test_forward_dynamics_routes():
     """``Model.compute``'s ``forward`` option: the ABA and the Cholesky route (M's sparse
     LTL factor) give the same accelerations (float64, a floating and a fixed chain-kernel
-    tree, one with ball joints); ``"auto"`` takes the Cholesky route exactly where
-    ``jaxdyn.compute.forward_route`` says (float64, small chain-kernel trees, CPUs without
-    AVX-512), and the jaxpr shows which ran (the factor's square roots)."""
-    from jaxdyn import compute
-
+    tree, one with ball joints); ``"auto"`` is the ABA, and the jaxpr shows which ran (the
+    factor's square roots)."""
     for name in ("chain_floating", "panda", "mixed_tree"):
         model = get(name, np.float64)
         q, qd, _, tau = random_state(model, 5)
@@ -182,29 +178,12 @@ def test_forward_dynamics_routes(monkeypatch):
         assert_close(fd["cholesky"], fd["aba"], np.float64, rtol=1e-10, what=name)
     model = get("panda", np.float64)
     q, qd, _, tau = random_state(model, 5)
-    def sqrts(m, dtype):  # a new function each time: no trace cache (the route is not a key)
-        fd = lambda *a: jaxdyn.forward_dynamics.__wrapped__(*a)
-        args = (m.astype(dtype), q.astype(dtype), qd.astype(dtype), tau.astype(dtype))
-        return str(jax.make_jaxpr(fd)(*args)).count("sqrt")
 
-    assert sqrts(model.with_compute(forward="aba"), np.float64) == 0
-    assert sqrts(model.with_compute(forward="cholesky"), np.float64) == model.nv
-    for avx512 in (False, True):
-        monkeypatch.setattr(compute, "cpu_has_avx512", lambda avx512=avx512: avx512)
-        assert sqrts(model, np.float64) == (0 if avx512 else model.nv), avx512
-        assert sqrts(model, np.float32) == 0  # float32 keeps the ABA (compute's notes)
-    assert compute.forward_route(compute.CHOLESKY_MAX_NV + 1, True, np.float64) == "aba"
+    def sqrts(m):  # a new function each time: no trace cache
+        fd = lambda *a: jaxdyn.forward_dynamics.__wrapped__(*a)
+        return str(jax.make_jaxpr(fd)(m, q, qd, tau)).count("sqrt")
+
+    assert sqrts(model) == sqrts(model.with_compute(forward="aba")) == 0
+    assert sqrts(model.with_compute(forward="cholesky")) == model.nv
     with pytest.raises(ValueError, match="unknown forward-dynamics route 'lu'"):
         model.with_compute(forward="lu")
-
-
-def test_cpu_has_avx512_reads_xla_max_isa(monkeypatch):
-    """``--xla_cpu_max_isa=AVX2`` (XLA's flag) holds XLA to AVX2 code: no AVX-512 then."""
-    from jaxdyn import compute
-
-    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_max_isa=AVX2")
-    compute.cpu_has_avx512.cache_clear()
-    try:
-        assert not compute.cpu_has_avx512()
-    finally:
-        compute.cpu_has_avx512.cache_clear()

@@ -86,12 +86,12 @@ def _spread(n: int) -> dict:
         return dict(f)
 
 
-#: Measured (2 devices against 1, this 2-core Xeon): ID, h and the batch of models bitwise
-#: equal; FD and M differ in 0.2-7 % of their entries at the last bit (the partitioned
-#: program is compiled apart: XLA contracts other products into FMAs), at most 4e-16
-#: (float64) and 1.5e-7 (float32) of the largest entry; the solves (dFD, Cholesky FD) take
-#: jaxdyn.linalg on two devices and LAPACK on one: at most 3.5e-15.
-BITWISE = ("inverse_dynamics/float64", "bias_forces/float64", "batch_of_models")
+#: Measured (2 devices against 1): the partitioned program is compiled apart, and XLA
+#: contracts other products into FMAs, so values differ at the last bit: FD and M in 0.2-7 %
+#: of their entries (a 2-core Xeon), ID, h and the batch of models too since the scans read
+#: their step inputs once (jaxdyn.chains._read_once; at most 3e-14 absolute on a 2-core AMD
+#: EPYC), at most 4e-16 (float64) and 1.5e-7 (float32) of the largest entry; the solves (dFD,
+#: Cholesky FD) take jaxdyn.linalg on two devices and LAPACK on one: at most 3.5e-15.
 
 
 @pytest.mark.xdist_group("spread")
@@ -107,18 +107,12 @@ def test_use_cpu_cores_spreads_batches():
     for name in names:
         assert int(one[f"{name}/devices"]) == 1, name
         assert int(two[f"{name}/devices"]) == 2, name
-        if name in BITWISE:
-            np.testing.assert_array_equal(two[name], one[name], err_msg=name)
-        else:
-            rel = 1e-14 if "float32" not in name else 3e-7
-            if name.startswith("constrained"):  # LAPACK's solves against the plain ones,
-                rel = 1e-12                     # in near-singular states (lam ~ 1e5 N)
-            if name in ("forward_dynamics_derivatives/float64", "grad_forward_dynamics/float64"):
-                rel = 1e-13  # the Cholesky route (forward="auto" on AVX2 CPUs): 1.1e-14 and
-                #              2.8e-14 of the largest entry measured (2-core AMD EPYC)
-            scale = np.max(np.abs(one[name]))
-            np.testing.assert_allclose(two[name], one[name], rtol=0, atol=rel * scale,
-                                       err_msg=name)
+        rel = 1e-14 if "float32" not in name else 3e-7
+        if name.startswith("constrained"):  # LAPACK's solves against the plain ones,
+            rel = 1e-12                     # in near-singular states (lam ~ 1e5 N)
+        scale = np.max(np.abs(one[name]))
+        np.testing.assert_allclose(two[name], one[name], rtol=0, atol=rel * scale,
+                                   err_msg=name)
     assert int(two["small_batch/devices"]) == 1
 
 
