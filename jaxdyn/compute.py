@@ -24,10 +24,10 @@ measurements):
 * ``forward``: how ``forward_dynamics`` solves ``M qdd = tau - h``: ``"aba"`` (the
   articulated-body algorithm, O(n); what ``"auto"`` takes) or ``"cholesky"``
   (``forward_dynamics_cholesky``: M and h by the CRBA and RNEA, then M's sparse ``L^T L``
-  factor). On the 2-core AMD EPYC (AVX2) the chain ABA is as fast as the Cholesky route or
-  faster (Panda, Solo12, Talos, docs/performance.md), compiles faster, and in float32 keeps
-  digits that forming M loses (the route's errors are 10-100x the ABA's, up to 5e-5 of the
-  largest acceleration for the Panda).
+  factor). On a 2-core AMD EPYC (AVX2) the Cholesky route is 1.1-1.2x faster than the chain
+  ABA for the Panda and slower for Solo12 and Talos (docs/performance.md); the ABA compiles
+  faster and in float32 keeps digits that forming M loses (the route's errors are 10-100x
+  the ABA's, up to 5e-5 of the largest acceleration for the Panda).
 
 They are a model's static field ``Model.compute = (products, strategy, kernels, forward)``, so
 a model with other options is another jit cache entry (a change recompiles; nothing global is

@@ -388,9 +388,9 @@ def forward_dynamics_cholesky(model: Model, q, qd, tau, f_ext=None):
     factorisation ``M = L^T L`` (Featherstone's LTL, RBDA 6.5; Pinocchio's ``crba`` +
     ``cholesky::decompose`` / ``solve``): O(n d^2) for a tree of depth d, no fill-in.
 
-    Same contract as ``forward_dynamics``. On the CPU it runs about as fast as the ABA for
-    the Panda and slower for larger trees (docs/performance.md), and in float32 its errors
-    are 10-100x the ABA's (M's condition number enters; the ABA never forms M).
+    Same contract as ``forward_dynamics``. On the CPU it runs 1.1-1.2x faster than the ABA
+    for the Panda and slower for larger trees (docs/performance.md), and in float32 its
+    errors are 10-100x the ABA's (M's condition number enters; the ABA never forms M).
     """
     q, qd, tau = check_state(model, q=q, qd=qd, tau=tau)
     return _cholesky_forward_dynamics(model, q, qd, tau, f_ext)
